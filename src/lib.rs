@@ -13,16 +13,20 @@
 //! - [`sim`]: motion, scenes and depth rendering of a moving chain.
 //! - [`sensor`]: the camera and noise model, and the point clouds it yields.
 //! - [`perception`]: from clouds to skeletons.
+//! - [`estimation`]: from observed arm frames to chain hypotheses.
+//! - [`belief`]: the fused, calibrated posterior over an arm's chain (CBOR on the wire).
 //! - [`corpus`]: the versioned on-disk corpus (CBOR shards) and its generator.
 //!
 //! SI units (metres, radians) throughout; the paper's 0.1 mm units appear only in reports.
 
 pub mod baseline;
+pub mod belief;
 pub mod bench;
 pub mod chain;
 pub mod config;
 pub mod corpus;
 pub mod error;
+pub mod estimation;
 pub mod observe;
 pub mod perception;
 pub mod rng;
