@@ -34,6 +34,43 @@ pub struct Config {
     pub segmentation: SegmentationConfig,
     /// Perception's arm tracking.
     pub tracking: TrackingConfig,
+    /// The geometric chain estimator.
+    pub geometric: GeometricConfig,
+}
+
+/// Parameters of the geometric (training-free) chain estimator.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GeometricConfig {
+    /// Points kept per frame (evenly subsampled).
+    pub max_points: usize,
+    /// Neighbours per point in the surface graph.
+    pub neighbours: usize,
+    /// Points within this height above the support plane seed the walk from the base, metres.
+    pub base_band_m: f64,
+    /// Arc-length bin of the centre curve, metres.
+    pub bin_m: f64,
+    /// Fewest points that make a bin.
+    pub min_bin_points: usize,
+    /// Arc length on each side of a candidate corner over which directions are fitted, metres.
+    pub window_m: f64,
+    /// Smallest bend that counts as a corner, degrees.
+    pub min_corner_deg: f64,
+    /// Arc distance within which a corner supports a joint cell, metres.
+    pub corner_tolerance_m: f64,
+    /// Arc length kept clear of each corner when fitting a link's axis, metres.
+    pub link_margin_m: f64,
+    /// Closest two joints (or a joint and the base or tip) may be along the chain, metres.
+    pub min_joint_spacing_m: f64,
+    /// Chance per visible frame that the centre curve shows a corner where there is no joint.
+    pub false_corner_rate: f64,
+    /// Beta prior (a, b) over how often a real joint shows a corner: a > b says joints
+    /// mostly show, which is what lets "no corner here" count against a joint.
+    pub joint_corner_prior: [f64; 2],
+    /// Exponent on each frame's evidence: consecutive frames are far from independent.
+    pub evidence_weight: f64,
+    /// Arc distance within which a frame's corner is matched to a joint, metres.
+    pub match_tolerance_m: f64,
 }
 
 /// Arm tracking parameters.
@@ -504,6 +541,42 @@ impl Config {
                 format!("tracking.{k} = {v}: must be >= 0")
             })?;
         }
+
+        let g = &self.geometric;
+        for (k, v) in [
+            ("base_band_m", g.base_band_m),
+            ("bin_m", g.bin_m),
+            ("window_m", g.window_m),
+            ("min_corner_deg", g.min_corner_deg),
+            ("corner_tolerance_m", g.corner_tolerance_m),
+            ("link_margin_m", g.link_margin_m),
+            ("min_joint_spacing_m", g.min_joint_spacing_m),
+            ("evidence_weight", g.evidence_weight),
+            ("match_tolerance_m", g.match_tolerance_m),
+        ] {
+            check(v.is_finite() && v > 0.0, || format!("geometric.{k} = {v}: must be > 0"))?;
+        }
+        check(g.joint_corner_prior.iter().all(|v| v.is_finite() && *v >= 1.0), || {
+            format!(
+                "geometric.joint_corner_prior = {:?}: both must be >= 1",
+                g.joint_corner_prior
+            )
+        })?;
+        check(g.false_corner_rate > 0.0 && g.false_corner_rate < 1.0, || {
+            format!(
+                "geometric.false_corner_rate = {}: must be in (0, 1)",
+                g.false_corner_rate
+            )
+        })?;
+        check(g.max_points >= 16 && g.neighbours >= 2 && g.min_bin_points >= 1, || {
+            "geometric: max_points >= 16, neighbours >= 2 and min_bin_points >= 1 are needed".into()
+        })?;
+        check(g.window_m >= 2.0 * g.bin_m, || {
+            format!(
+                "geometric.window_m = {} must span at least two bins of {}",
+                g.window_m, g.bin_m
+            )
+        })?;
 
         let c = &self.corpus;
         check(c.frames >= 1 && c.frames <= u32::MAX as usize, || {

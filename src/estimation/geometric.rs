@@ -1,0 +1,911 @@
+//! The geometric estimator: no training, nothing tied to the chain draw.
+//!
+//! Per frame, the arm's surface points are ordered by geodesic distance from the base
+//! (a walk over a k-nearest-neighbour graph seeded at the support plane), binned into a
+//! centre curve over arc length, and the curve's corners are found. Between corners, each
+//! link's axis is fitted as a cylinder (principal direction, then a circle fit across it),
+//! so joint centres come from where consecutive axes meet, the base from where the first
+//! axis meets the support plane and the tip from the last link's far end less its radius.
+//!
+//! Across frames, a joint is a place on the arc where corners recur. The number of links
+//! is chosen by Bayesian model selection over joint placements: each arc cell carries the
+//! likelihood ratio of its corner record under "a joint here" (a Beta-Binomial: its bend
+//! may be visible in any fraction of frames) against "no joint" (corners at the false-corner
+//! rate), and the marginal likelihood of `n - 1` joints sums over every placement that
+//! keeps joints `min_joint_spacing_m` apart, under a uniform prior over placements. With
+//! no evidence every ratio is 1 and the posterior stays uniform.
+
+use std::collections::BinaryHeap;
+use std::num::NonZero;
+
+use kiddo::{ImmutableKdTree, SquaredEuclidean};
+use nalgebra::{Matrix3, SymmetricEigen, Vector3};
+
+use crate::config::GeometricConfig;
+use crate::estimation::{ArmFrame, Estimate, Estimator, Hypothesis, JointEstimate, LinkEstimate, P, Plane};
+
+type V = Vector3<f64>;
+
+/// Length sigma (m) for a link read only from arc positions, with no axis fits behind it.
+const ARC_ONLY_SIGMA_M: f64 = 0.03;
+/// Floor on a link's length sigma, metres.
+const MIN_SIGMA_M: f64 = 0.001;
+
+/// A joint centre located in one frame.
+#[derive(Debug, Clone, Copy)]
+struct Vertex {
+    /// Arc length from the base, metres.
+    s: f64,
+    /// Centre, camera frame.
+    pos: V,
+    /// Bend between the two links, radians.
+    bend: f64,
+    /// Unit normal of the bend plane (the joint axis for axes across both links).
+    axis: V,
+}
+
+/// What one frame showed.
+#[derive(Debug, Clone)]
+struct FrameFit {
+    index: u32,
+    /// Base: the first axis where it meets the support plane.
+    base: Option<V>,
+    /// Tip: the far end of the last link's axis.
+    tip: Option<(f64, V)>,
+    /// Located joints, base to tip.
+    vertices: Vec<Vertex>,
+}
+
+/// One fitted link axis between two arc positions.
+#[derive(Debug, Clone, Copy)]
+struct Axis {
+    point: V,
+    dir: V,
+    radius: Option<f64>,
+}
+
+/// The per-cell corner record across frames.
+#[derive(Debug, Clone, Default)]
+struct Cells {
+    visible: Vec<u32>,
+    corners: Vec<u32>,
+}
+
+/// Training-free chain estimator (see the module docs).
+#[derive(Debug, Clone)]
+pub struct GeometricEstimator {
+    cfg: GeometricConfig,
+    min_links: u32,
+    max_links: u32,
+    frames: u32,
+    fits: Vec<FrameFit>,
+    cells: Cells,
+    /// Largest arc length seen, metres.
+    arc_max: f64,
+    /// Arc length of the tip per frame it was seen.
+    tip_arcs: Vec<f64>,
+    /// Arc length of the centre curve's end per frame.
+    arc_ends: Vec<f64>,
+    /// The last frame's corner arcs (for diagnostics).
+    last_corners: Vec<f64>,
+}
+
+impl GeometricEstimator {
+    /// An estimator choosing among `link_counts[0]..=link_counts[1]` links.
+    pub fn new(cfg: GeometricConfig, link_counts: [usize; 2]) -> Self {
+        Self {
+            cfg,
+            min_links: link_counts[0].max(1) as u32,
+            max_links: link_counts[1].max(link_counts[0]).max(1) as u32,
+            frames: 0,
+            fits: Vec::new(),
+            cells: Cells::default(),
+            arc_max: 0.0,
+            tip_arcs: Vec::new(),
+            arc_ends: Vec::new(),
+            last_corners: Vec::new(),
+        }
+    }
+
+    /// Arc positions (m from the base) of the corners found in the last frame.
+    pub fn last_corners(&self) -> &[f64] {
+        &self.last_corners
+    }
+
+    /// Per arc cell: frames it was visible in and frames it showed a corner.
+    pub fn cell_record(&self) -> (&[u32], &[u32]) {
+        (&self.cells.visible, &self.cells.corners)
+    }
+
+    fn cell_of(&self, s: f64) -> usize {
+        (s / self.cfg.bin_m).floor().max(0.0) as usize
+    }
+
+    fn grow_cells(&mut self, n: usize) {
+        if self.cells.visible.len() < n {
+            self.cells.visible.resize(n, 0);
+            self.cells.corners.resize(n, 0);
+        }
+    }
+
+    /// Log likelihood ratio of each cell: "a joint here" against "no joint here".
+    ///
+    /// Corners scatter around a joint (rounded bends, folds), so a cell whose corner rate
+    /// is below half a stronger cell's within `min_joint_spacing_m` is spill-over
+    /// from that joint and may not host one of its own.
+    fn cell_log_ratios(&self) -> Vec<f64> {
+        let f = self.cfg.false_corner_rate;
+        let w = self.cfg.evidence_weight;
+        let rate: Vec<f64> = self
+            .cells
+            .visible
+            .iter()
+            .zip(&self.cells.corners)
+            .map(|(&v, &c)| if v > 0 { c as f64 / v as f64 } else { 0.0 })
+            .collect();
+        let reach = (self.cfg.min_joint_spacing_m / self.cfg.bin_m).round() as usize + 1;
+        self.cells
+            .visible
+            .iter()
+            .zip(&self.cells.corners)
+            .enumerate()
+            .map(|(i, (&v, &c))| {
+                let lo = i.saturating_sub(reach);
+                let hi = (i + reach).min(rate.len() - 1);
+                let peak = rate[lo..=hi].iter().copied().fold(0.0, f64::max);
+                let spill = rate[i] < 0.5 * peak;
+                let (v, c) = (v as f64 * w, (c.min(v)) as f64 * w);
+                // Beta(a, b) over the joint's corner rate, against the false-corner rate.
+                let [pa, pb] = self.cfg.joint_corner_prior;
+                let joint = ln_beta(c + pa, v - c + pb) - ln_beta(pa, pb);
+                let none = c * f.ln() + (v - c) * (1.0 - f).ln();
+                if spill { (joint - none).min(0.0) } else { joint - none }
+            })
+            .collect()
+    }
+
+    /// Log marginal likelihood per joint count 0..=k_max over placements in `cells`
+    /// (sum over placements, spacing enforced), less the log number of placements.
+    fn placement_evidence(&self, ratios: &[f64], k_max: usize) -> Vec<f64> {
+        let gap = (self.cfg.min_joint_spacing_m / self.cfg.bin_m).round().max(1.0) as usize;
+        let m = ratios.len();
+        // Joints keep `gap` cells from the base and from the tip too.
+        let lo = gap.min(m);
+        let hi = m.saturating_sub(gap);
+        let run = |lr: &dyn Fn(usize) -> f64| -> Vec<f64> {
+            // f[c][k]: log sum over placements of k joints in cells < c.
+            let mut f = vec![vec![f64::NEG_INFINITY; k_max + 1]; m + 1];
+            for row in f.iter_mut() {
+                row[0] = 0.0;
+            }
+            for c in 0..m {
+                for k in 1..=k_max {
+                    let skip = f[c][k];
+                    let take = if c >= lo && c < hi {
+                        let prev = c.saturating_sub(gap - 1);
+                        let before = if c + 1 > gap {
+                            f[prev][k - 1]
+                        } else if k == 1 {
+                            0.0
+                        } else {
+                            f64::NEG_INFINITY
+                        };
+                        before + lr(c)
+                    } else {
+                        f64::NEG_INFINITY
+                    };
+                    f[c + 1][k] = log_add(skip, take);
+                }
+            }
+            f[m].clone()
+        };
+        let evidence = run(&|c| ratios[c]);
+        let count = run(&|_| 0.0);
+        evidence.iter().zip(&count).map(|(e, n)| e - n).collect()
+    }
+
+    /// The most likely placement of `k` joints (cell indices, base to tip).
+    fn best_placement(&self, ratios: &[f64], k: usize) -> Option<Vec<usize>> {
+        if k == 0 {
+            return Some(Vec::new());
+        }
+        let gap = (self.cfg.min_joint_spacing_m / self.cfg.bin_m).round().max(1.0) as usize;
+        let m = ratios.len();
+        let (lo, hi) = (gap.min(m), m.saturating_sub(gap));
+        // g[c][k]: best score of k joints in cells < c, with the last joint's cell.
+        let mut g = vec![vec![(f64::NEG_INFINITY, usize::MAX); k + 1]; m + 1];
+        for row in g.iter_mut() {
+            row[0] = (0.0, usize::MAX);
+        }
+        for c in 0..m {
+            for j in 1..=k {
+                let mut best = g[c][j];
+                if c >= lo && c < hi {
+                    let before = if c + 1 > gap {
+                        g[c + 1 - gap][j - 1].0
+                    } else if j == 1 {
+                        0.0
+                    } else {
+                        f64::NEG_INFINITY
+                    };
+                    let take = before + ratios[c];
+                    if take > best.0 {
+                        best = (take, c);
+                    }
+                }
+                g[c + 1][j] = best;
+            }
+        }
+        if !g[m][k].0.is_finite() {
+            return None;
+        }
+        let mut out = Vec::with_capacity(k);
+        let (mut c, mut j) = (m, k);
+        while j > 0 {
+            let cell = g[c][j].1;
+            if cell == usize::MAX {
+                return None;
+            }
+            out.push(cell);
+            c = (cell + 1).saturating_sub(gap);
+            j -= 1;
+        }
+        out.reverse();
+        Some(out)
+    }
+
+    /// The chain under `n` links given joint cells `placement`.
+    fn hypothesis(&self, n: u32, placement: Option<&[usize]>) -> Hypothesis {
+        let bin = self.cfg.bin_m;
+        let tip_arc = median(&self.tip_arcs).unwrap_or(self.arc_max);
+        let Some(cells) = placement else {
+            // No placement fits: spread the arc evenly.
+            let l = tip_arc / n as f64;
+            return Hypothesis {
+                link_count: n,
+                links: vec![
+                    LinkEstimate {
+                        length_m: l,
+                        sigma_m: ARC_ONLY_SIGMA_M.max(l),
+                    };
+                    n as usize
+                ],
+                joints: Vec::new(),
+            };
+        };
+        let arcs: Vec<f64> = cells.iter().map(|&c| (c as f64 + 0.5) * bin).collect();
+        let tol = self.cfg.match_tolerance_m;
+        // Per link, the lengths measured in frames that located both of its ends.
+        let mut samples: Vec<Vec<f64>> = vec![Vec::new(); n as usize];
+        let mut joints: Vec<Option<JointEstimate>> = vec![None; arcs.len()];
+        for fit in &self.fits {
+            let mut ends: Vec<Option<V>> = Vec::with_capacity(n as usize + 1);
+            ends.push(fit.base);
+            for (j, &a) in arcs.iter().enumerate() {
+                let v = fit
+                    .vertices
+                    .iter()
+                    .filter(|v| (v.s - a).abs() <= tol)
+                    .min_by(|x, y| (x.s - a).abs().total_cmp(&(y.s - a).abs()));
+                ends.push(v.map(|v| v.pos));
+                if let Some(v) = v {
+                    let e = joints[j].get_or_insert(JointEstimate {
+                        frame: fit.index,
+                        position: v.pos.into(),
+                        axis: v.axis.into(),
+                        range_rad: [v.bend, v.bend],
+                        frames: 0,
+                    });
+                    e.frame = fit.index;
+                    e.position = v.pos.into();
+                    e.axis = v.axis.into();
+                    e.range_rad = [e.range_rad[0].min(v.bend), e.range_rad[1].max(v.bend)];
+                    e.frames += 1;
+                }
+            }
+            ends.push(fit.tip.map(|t| t.1));
+            for (l, w) in ends.windows(2).enumerate() {
+                if let (Some(a), Some(b)) = (w[0], w[1]) {
+                    samples[l].push((b - a).norm());
+                }
+            }
+        }
+        let mut bounds = Vec::with_capacity(arcs.len() + 2);
+        bounds.push(0.0);
+        bounds.extend(&arcs);
+        bounds.push(tip_arc.max(arcs.last().copied().unwrap_or(0.0)));
+        let links = samples
+            .iter_mut()
+            .enumerate()
+            .map(|(l, xs)| match median(xs) {
+                Some(m) => {
+                    let mad = median(&xs.iter().map(|x| (x - m).abs()).collect::<Vec<_>>()).unwrap_or(0.0);
+                    LinkEstimate {
+                        length_m: m,
+                        sigma_m: (1.4826 * mad / (xs.len() as f64).sqrt()).max(MIN_SIGMA_M),
+                    }
+                }
+                None => LinkEstimate {
+                    length_m: (bounds[l + 1] - bounds[l]).max(0.0),
+                    sigma_m: ARC_ONLY_SIGMA_M,
+                },
+            })
+            .collect();
+        Hypothesis {
+            link_count: n,
+            links,
+            joints: joints.into_iter().flatten().collect(),
+        }
+    }
+
+    fn fold(&mut self, fit: Option<(FrameFit, FrameEvidence)>) {
+        self.frames += 1;
+        let Some((fit, ev)) = fit else {
+            self.last_corners.clear();
+            return;
+        };
+        self.last_corners.clone_from(&ev.corners);
+        let cells = self.cell_of(ev.arc_max) + 1;
+        self.grow_cells(cells);
+        self.arc_max = self.arc_max.max(ev.arc_max);
+        self.arc_ends.push(ev.arc_max);
+        if let Some((s, _)) = fit.tip {
+            self.tip_arcs.push(s);
+        }
+        let tol = self.cfg.corner_tolerance_m;
+        for c in 0..cells {
+            let s = (c as f64 + 0.5) * self.cfg.bin_m;
+            if !ev.visible(s) {
+                continue;
+            }
+            self.cells.visible[c] += 1;
+            if ev.corners.iter().any(|&k| (k - s).abs() <= tol) {
+                self.cells.corners[c] += 1;
+            }
+        }
+        self.fits.push(fit);
+    }
+}
+
+/// The corner record of one frame.
+#[derive(Debug, Clone)]
+struct FrameEvidence {
+    arc_max: f64,
+    /// Arc spans over which a corner could have been seen.
+    spans: Vec<[f64; 2]>,
+    corners: Vec<f64>,
+}
+
+impl FrameEvidence {
+    fn visible(&self, s: f64) -> bool {
+        self.spans.iter().any(|&[a, b]| s >= a && s <= b)
+    }
+}
+
+impl Estimator for GeometricEstimator {
+    fn name(&self) -> &str {
+        "geometric"
+    }
+
+    fn observe(&mut self, frame: &ArmFrame<'_>) {
+        let fit = frame
+            .support
+            .and_then(|s| fit_frame(&self.cfg, frame.index as u32, frame.points, s));
+        self.fold(fit);
+    }
+
+    fn estimate(&self) -> Estimate {
+        let k = (self.max_links - self.min_links + 1) as usize;
+        let mut ratios = self.cell_log_ratios();
+        // Cells past where most frames end come from a few frames whose walk ran long
+        // (a bridge across an occlusion): they hold no joint.
+        if let Some(end) = quantile(&self.arc_ends, 0.9) {
+            ratios.truncate(self.cell_of(end) + 1);
+        }
+        let k_max = self.max_links as usize - 1;
+        let evidence = self.placement_evidence(&ratios, k_max);
+        let log_likelihood = (0..k)
+            .map(|i| {
+                let joints = self.min_links as usize + i - 1;
+                if self.cells.visible.iter().all(|&v| v == 0) {
+                    0.0
+                } else {
+                    evidence.get(joints).copied().unwrap_or(f64::NEG_INFINITY)
+                }
+            })
+            .collect();
+        let hypotheses = (0..k as u32)
+            .map(|i| {
+                let n = self.min_links + i;
+                let placement = self.best_placement(&ratios, n as usize - 1);
+                self.hypothesis(n, placement.as_deref())
+            })
+            .collect();
+        Estimate {
+            min_links: self.min_links,
+            log_likelihood,
+            hypotheses,
+            frames: self.frames,
+        }
+    }
+
+    fn reset(&mut self) {
+        *self = Self::new(self.cfg.clone(), [self.min_links as usize, self.max_links as usize]);
+    }
+}
+
+/// Orders, bins and fits one frame; `None` when too little of the arm is seen.
+fn fit_frame(cfg: &GeometricConfig, index: u32, points: &[P], support: Plane) -> Option<(FrameFit, FrameEvidence)> {
+    let stride = points.len().div_ceil(cfg.max_points).max(1);
+    let pts: Vec<P> = points
+        .iter()
+        .step_by(stride)
+        .filter(|p| p.iter().all(|v| v.is_finite()))
+        .copied()
+        .collect();
+    if pts.len() < 32 {
+        return None;
+    }
+    let up = V::from(support.normal);
+    let height = |p: &P| up.dot(&v3(p)) + support.offset;
+    let arc = geodesic_from_base(cfg, &pts, &height)?;
+
+    // Centre curve: mean point per arc bin.
+    let bin = cfg.bin_m;
+    let arc_max = arc.iter().copied().filter(|a| a.is_finite()).fold(0.0, f64::max);
+    let nb = (arc_max / bin).floor() as usize + 1;
+    let mut sums = vec![(V::zeros(), 0usize); nb];
+    for (p, &a) in pts.iter().zip(&arc) {
+        if a.is_finite() {
+            let b = ((a / bin) as usize).min(nb - 1);
+            sums[b].0 += v3(p);
+            sums[b].1 += 1;
+        }
+    }
+    let centres: Vec<Option<V>> = sums
+        .iter()
+        .map(|&(s, c)| (c >= cfg.min_bin_points).then(|| s / c as f64))
+        .collect();
+
+    // Corners: split the centre curve top-down (Douglas–Peucker) wherever it strays from
+    // the chord of its span, keep splits whose two sides bend by at least min_corner_deg.
+    let valid: Vec<usize> = (0..nb).filter(|&k| centres[k].is_some()).collect();
+    if valid.len() < 4 {
+        return None;
+    }
+    let c_at = |i: usize| centres[valid[i]].unwrap_or_default();
+    let min_bend = cfg.min_corner_deg.to_radians();
+    let min_len = ((cfg.window_m / bin).round() as usize).max(2);
+    let spacing = ((cfg.min_joint_spacing_m / bin).round() as usize).max(1);
+    let mut breaks = vec![0usize, valid.len() - 1];
+    let mut stack = vec![(0usize, valid.len() - 1)];
+    while let Some((i, j)) = stack.pop() {
+        if valid[j] - valid[i] < 2 * min_len {
+            continue;
+        }
+        let (p, q) = (c_at(i), c_at(j));
+        let d = (q - p).normalize();
+        let (mut far, mut at) = (0.0, None);
+        for k in i + 1..j {
+            if valid[k] - valid[i] < min_len || valid[j] - valid[k] < min_len {
+                continue;
+            }
+            let x = c_at(k) - p;
+            let off = (x - d * x.dot(&d)).norm();
+            if off > far {
+                far = off;
+                at = Some(k);
+            }
+        }
+        if let Some(k) = at
+            && far > cfg.corner_tolerance_m * 0.5
+        {
+            breaks.push(k);
+            stack.push((i, k));
+            stack.push((k, j));
+        }
+    }
+    breaks.sort_unstable();
+    breaks.dedup();
+    // Drop breaks whose sides do not bend (chords of the thirds next to the break).
+    loop {
+        let mut weakest: Option<(f64, usize)> = None;
+        for w in 1..breaks.len().saturating_sub(1) {
+            let before: Vec<V> = (breaks[w - 1]..=breaks[w]).map(c_at).collect();
+            let after: Vec<V> = (breaks[w]..=breaks[w + 1]).map(c_at).collect();
+            let angle = match (chord(&before), chord(&after)) {
+                (Some(a), Some(b)) => a.angle(&b),
+                _ => 0.0,
+            };
+            // Two breaks closer than joints can be are one rounded corner: the weaker goes.
+            let crowded =
+                valid[breaks[w]] - valid[breaks[w - 1]] < spacing || valid[breaks[w + 1]] - valid[breaks[w]] < spacing;
+            if (angle < min_bend || crowded) && weakest.is_none_or(|x| angle < x.0) {
+                weakest = Some((angle, w));
+            }
+        }
+        match weakest {
+            Some((_, w)) => {
+                breaks.remove(w);
+            }
+            None => break,
+        }
+    }
+    // Arc length along the polyline through the breaks: close to the chain's own arc,
+    // where the graph's zig-zag geodesic runs long. Bins in between interpolate.
+    let mut poly_arc = vec![0.0f64; breaks.len()];
+    for w in 1..breaks.len() {
+        poly_arc[w] = poly_arc[w - 1] + (c_at(breaks[w]) - c_at(breaks[w - 1])).norm();
+    }
+    let bin_arc = |k: usize| -> f64 {
+        // k is a bin index; find its place between breaks by bin index.
+        let w = breaks.partition_point(|&b| valid[b] <= k).clamp(1, breaks.len() - 1);
+        let (b0, b1) = (valid[breaks[w - 1]] as f64, valid[breaks[w]] as f64);
+        let t = if b1 > b0 {
+            ((k as f64 - b0) / (b1 - b0)).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        poly_arc[w - 1] + t * (poly_arc[w] - poly_arc[w - 1])
+    };
+    let corner_bins: Vec<usize> = breaks[1..breaks.len() - 1].iter().map(|&b| valid[b]).collect();
+    let corners: Vec<f64> = breaks[1..breaks.len() - 1].iter().map(|&b| bin_arc(valid[b])).collect();
+    let poly_max = poly_arc[poly_arc.len() - 1];
+    // Spans where a corner could have shown: runs of filled bins, less min_len at each end.
+    let mut spans = Vec::new();
+    let mut run_start = valid[0];
+    for w in 0..valid.len() {
+        let end_of_run = w + 1 == valid.len() || valid[w + 1] > valid[w] + 2;
+        if end_of_run {
+            let (a, b) = (run_start + min_len, valid[w].saturating_sub(min_len));
+            if b > a {
+                spans.push([bin_arc(a), bin_arc(b)]);
+            }
+            if w + 1 < valid.len() {
+                run_start = valid[w + 1];
+            }
+        }
+    }
+
+    // Link axes between consecutive corners (and the base and tip).
+    let margin = cfg.link_margin_m;
+    let mut bounds = vec![0.0];
+    bounds.extend(corner_bins.iter().map(|&k| (k as f64 + 0.5) * bin));
+    bounds.push(arc_max);
+    let axes: Vec<Option<Axis>> = bounds
+        .windows(2)
+        .map(|ab| {
+            let (a, b) = (ab[0] + if ab[0] > 0.0 { margin } else { 0.0 }, ab[1] - margin);
+            if b - a < 0.5 * margin {
+                return None;
+            }
+            let sel: Vec<V> = pts
+                .iter()
+                .zip(&arc)
+                .filter(|&(_, &s)| s >= a && s <= b)
+                .map(|(p, _)| v3(p))
+                .collect();
+            // The centre curve's chord over the span orients the axis base to tip.
+            let ka = ((a / bin) as usize).min(nb - 1);
+            let kb = ((b / bin) as usize).min(nb - 1);
+            let curve: Vec<V> = centres[ka..=kb].iter().flatten().copied().collect();
+            fit_axis(&sel, chord(&curve)?)
+        })
+        .collect();
+
+    let mut vertices = Vec::with_capacity(corners.len());
+    for (j, &s) in corners.iter().enumerate() {
+        if let (Some(a), Some(b)) = (axes[j], axes[j + 1]) {
+            let angle = a.dir.angle(&b.dir);
+            if angle < min_bend {
+                continue;
+            }
+            if let Some((pa, pb)) = closest_points(&a, &b) {
+                let gap = (pa - pb).norm();
+                if gap <= 2.0 * margin {
+                    vertices.push(Vertex {
+                        s,
+                        pos: 0.5 * (pa + pb),
+                        bend: angle,
+                        axis: a.dir.cross(&b.dir).normalize(),
+                    });
+                }
+            }
+        }
+    }
+
+    let base = axes.first().copied().flatten().and_then(|a| {
+        let along = up.dot(&a.dir);
+        (along.abs() > 0.3).then(|| a.point - a.dir * ((up.dot(&a.point) + support.offset) / along))
+    });
+    let tip = axes.last().copied().flatten().and_then(|a| {
+        let r = a.radius?;
+        let start = bounds[bounds.len() - 2];
+        let reach = pts
+            .iter()
+            .zip(&arc)
+            .filter(|&(_, &s)| s >= start)
+            .map(|(p, _)| (v3(p) - a.point).dot(&a.dir))
+            .fold(f64::NEG_INFINITY, f64::max);
+        let tip = a.point + a.dir * (reach - r);
+        // Only a tip that does not point away from the camera shows its far end.
+        let to_camera = -tip.normalize();
+        (a.dir.dot(&to_camera) > -0.1).then_some((poly_max, tip))
+    });
+
+    Some((
+        FrameFit {
+            index,
+            base,
+            tip,
+            vertices,
+        },
+        FrameEvidence {
+            arc_max: poly_max,
+            spans,
+            corners,
+        },
+    ))
+}
+
+/// Geodesic distance of every point from the base over a k-nearest-neighbour graph
+/// (infinite where unreachable); pieces split off by occlusion are bridged to the
+/// nearest reached point.
+fn geodesic_from_base(cfg: &GeometricConfig, pts: &[P], height: &dyn Fn(&P) -> f64) -> Option<Vec<f64>> {
+    let tree: ImmutableKdTree<f32, 3> = ImmutableKdTree::new_from_slice(pts).ok()?;
+    let k = NonZero::new(cfg.neighbours + 1)?;
+    let neighbours: Vec<Vec<(u32, f64)>> = pts
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            tree.query(p)
+                .nearest_n::<SquaredEuclidean<f32>>(k)
+                .execute()
+                .into_iter()
+                .filter(|n| n.item as usize != i)
+                .map(|n| (n.item, (n.distance as f64).sqrt()))
+                .collect()
+        })
+        .collect();
+    let mut dist = vec![f64::INFINITY; pts.len()];
+    let mut heap = BinaryHeap::new();
+    for (i, p) in pts.iter().enumerate() {
+        let h = height(p);
+        if h < cfg.base_band_m {
+            dist[i] = h.max(0.0);
+            heap.push(Entry(dist[i], i as u32));
+        }
+    }
+    if heap.is_empty() {
+        return None;
+    }
+    for _ in 0..8 {
+        while let Some(Entry(d, i)) = heap.pop() {
+            if d > dist[i as usize] {
+                continue;
+            }
+            for &(j, w) in &neighbours[i as usize] {
+                let nd = d + w;
+                if nd < dist[j as usize] {
+                    dist[j as usize] = nd;
+                    heap.push(Entry(nd, j));
+                }
+            }
+        }
+        // Bridge the unreached point closest to any reached one, then walk on.
+        let mut best: Option<(f64, usize, usize)> = None;
+        let reached: Vec<usize> = (0..pts.len()).filter(|&i| dist[i].is_finite()).collect();
+        if reached.len() == pts.len() {
+            break;
+        }
+        let rpts: Vec<P> = reached.iter().map(|&i| pts[i]).collect();
+        let rtree: ImmutableKdTree<f32, 3> = ImmutableKdTree::new_from_slice(&rpts).ok()?;
+        for (i, p) in pts.iter().enumerate() {
+            if dist[i].is_finite() {
+                continue;
+            }
+            let n = rtree.query(p).nearest_one::<SquaredEuclidean<f32>>().execute();
+            let d = (n.distance as f64).sqrt();
+            if best.is_none_or(|b| d < b.0) {
+                best = Some((d, i, reached[n.item as usize]));
+            }
+        }
+        let (d, i, from) = best?;
+        dist[i] = dist[from] + d;
+        heap.push(Entry(dist[i], i as u32));
+    }
+    Some(dist)
+}
+
+/// Min-heap entry for Dijkstra.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Entry(f64, u32);
+
+impl Eq for Entry {}
+
+impl PartialOrd for Entry {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+
+impl Ord for Entry {
+    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+        other.0.total_cmp(&self.0).then(other.1.cmp(&self.1))
+    }
+}
+
+/// Unit direction from the first third of `c` to the last third.
+fn chord(c: &[V]) -> Option<V> {
+    let t = (c.len() / 3).max(1);
+    if c.len() < 2 {
+        return None;
+    }
+    let a: V = c[..t].iter().sum::<V>() / t as f64;
+    let b: V = c[c.len() - t..].iter().sum::<V>() / t as f64;
+    let d = b - a;
+    (d.norm() > 1e-9).then(|| d.normalize())
+}
+
+/// A cylinder's axis from points on its visible side: the principal direction, then a
+/// circle fitted across it (Kåsa), so the axis is not pulled toward the camera.
+fn fit_axis(pts: &[V], hint: V) -> Option<Axis> {
+    if pts.len() < 12 {
+        return None;
+    }
+    let n = pts.len() as f64;
+    let mean: V = pts.iter().sum::<V>() / n;
+    let mut cov = Matrix3::zeros();
+    for p in pts {
+        let d = p - mean;
+        cov += d * d.transpose();
+    }
+    let eig = SymmetricEigen::new(cov / n);
+    let (imax, _) = eig
+        .eigenvalues
+        .iter()
+        .enumerate()
+        .fold((0, f64::NEG_INFINITY), |a, (i, &v)| if v > a.1 { (i, v) } else { a });
+    let lmax = eig.eigenvalues[imax];
+    let second = eig
+        .eigenvalues
+        .iter()
+        .enumerate()
+        .filter(|&(i, _)| i != imax)
+        .fold(0.0f64, |a, (_, &v)| a.max(v));
+    let mut dir: V = eig.eigenvectors.column(imax).into();
+    if dir.dot(&hint) < 0.0 {
+        dir = -dir;
+    }
+    // A short, thick span has no clear principal direction: trust the centre curve.
+    if lmax < 4.0 * second || dir.angle(&hint) > 0.35 {
+        dir = hint;
+    }
+    let u = dir.cross(&if dir.x.abs() < 0.9 { V::x() } else { V::y() }).normalize();
+    let v = dir.cross(&u);
+    // Kåsa fit: x² + y² + D x + E y + F = 0 in least squares.
+    let mut a = Matrix3::zeros();
+    let mut rhs = V::zeros();
+    for p in pts {
+        let d = p - mean;
+        let (x, y) = (d.dot(&u), d.dot(&v));
+        let row = V::new(x, y, 1.0);
+        a += row * row.transpose();
+        rhs += row * -(x * x + y * y);
+    }
+    let (point, radius) = match a.try_inverse().map(|inv| inv * rhs) {
+        Some(sol) => {
+            let (cx, cy) = (-sol[0] / 2.0, -sol[1] / 2.0);
+            let r2 = cx * cx + cy * cy - sol[2];
+            if r2 > 0.0 && r2.sqrt() < 0.25 {
+                (mean + u * cx + v * cy, Some(r2.sqrt()))
+            } else {
+                (mean, None)
+            }
+        }
+        None => (mean, None),
+    };
+    Some(Axis { point, dir, radius })
+}
+
+/// Closest points of two axis lines, or `None` when they are parallel.
+fn closest_points(a: &Axis, b: &Axis) -> Option<(V, V)> {
+    let w = a.point - b.point;
+    let (aa, ab, bb) = (a.dir.dot(&a.dir), a.dir.dot(&b.dir), b.dir.dot(&b.dir));
+    let (aw, bw) = (a.dir.dot(&w), b.dir.dot(&w));
+    let den = aa * bb - ab * ab;
+    if den.abs() < 1e-9 {
+        return None;
+    }
+    let s = (ab * bw - bb * aw) / den;
+    let t = (aa * bw - ab * aw) / den;
+    Some((a.point + a.dir * s, b.point + b.dir * t))
+}
+
+fn v3(p: &P) -> V {
+    V::new(p[0] as f64, p[1] as f64, p[2] as f64)
+}
+
+fn quantile(xs: &[f64], q: f64) -> Option<f64> {
+    if xs.is_empty() {
+        return None;
+    }
+    let mut v = xs.to_vec();
+    v.sort_by(f64::total_cmp);
+    Some(v[((v.len() - 1) as f64 * q).round() as usize])
+}
+
+fn median(xs: &[f64]) -> Option<f64> {
+    if xs.is_empty() {
+        return None;
+    }
+    let mut v = xs.to_vec();
+    v.sort_by(f64::total_cmp);
+    let m = v.len() / 2;
+    Some(if v.len() % 2 == 1 {
+        v[m]
+    } else {
+        0.5 * (v[m - 1] + v[m])
+    })
+}
+
+fn log_add(a: f64, b: f64) -> f64 {
+    if a == f64::NEG_INFINITY {
+        return b;
+    }
+    if b == f64::NEG_INFINITY {
+        return a;
+    }
+    let m = a.max(b);
+    m + ((a - m).exp() + (b - m).exp()).ln()
+}
+
+/// ln B(a, b) for a, b ≥ 1 (Stirling series on ln Γ; error below 1e-8 there).
+fn ln_beta(a: f64, b: f64) -> f64 {
+    ln_gamma(a) + ln_gamma(b) - ln_gamma(a + b)
+}
+
+fn ln_gamma(x: f64) -> f64 {
+    // Shift up to x ≥ 7, where the Stirling series is accurate to ~1e-10.
+    let mut x = x;
+    let mut acc = 0.0;
+    while x < 7.0 {
+        acc -= x.ln();
+        x += 1.0;
+    }
+    let x2 = x * x;
+    acc + (x - 0.5) * x.ln() - x + 0.5 * (2.0 * std::f64::consts::PI).ln() + 1.0 / (12.0 * x) - 1.0 / (360.0 * x * x2)
+        + 1.0 / (1260.0 * x2 * x2 * x)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ln_gamma_matches_factorials() {
+        for (x, f) in [(1.0, 1.0f64), (2.0, 1.0), (5.0, 24.0), (10.5, 1133278.3889487855)] {
+            assert!((ln_gamma(x) - f.ln()).abs() < 1e-8, "{x}");
+        }
+    }
+
+    #[test]
+    fn no_evidence_gives_flat_likelihood() {
+        let cfg = crate::config::Config::default().geometric;
+        let e = GeometricEstimator::new(cfg, [2, 6]).estimate();
+        assert_eq!(e.log_likelihood, vec![0.0; 5]);
+    }
+
+    #[test]
+    fn best_placement_keeps_spacing_and_finds_peaks() {
+        let cfg = crate::config::Config::default().geometric;
+        let est = GeometricEstimator::new(cfg, [2, 6]);
+        let mut r = vec![-1.0; 100];
+        r[30] = 10.0;
+        r[32] = 9.0;
+        r[70] = 8.0;
+        assert_eq!(est.best_placement(&r, 2), Some(vec![30, 70]));
+        let ev = est.placement_evidence(&r, 3);
+        assert!(ev[2] > ev[1] && ev[2] > ev[3], "{ev:?}");
+    }
+}

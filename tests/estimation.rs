@@ -1,0 +1,148 @@
+//! The geometric estimator and the belief, end to end on simulated sequences.
+
+use morph::belief::{BELIEF_VERSION, Belief};
+use morph::chain::{ChainTemplate, Link};
+use morph::config::{Config, MotionKind};
+use morph::estimation::geometric::GeometricEstimator;
+use morph::estimation::{ArmFrame, Estimator, Plane};
+use morph::sim::{Renderer, SequenceSetup, SequenceSim};
+
+/// The support plane (world z = 0) in the camera frame of `setup`.
+fn support(setup: &SequenceSetup) -> Plane {
+    let pose = setup.camera.world_from_camera;
+    let m = pose.rotation.to_rotation_matrix().into_inner();
+    Plane {
+        normal: [m[(2, 0)], m[(2, 1)], m[(2, 2)]],
+        offset: pose.translation.vector.z,
+    }
+}
+
+/// Runs the geometric estimator over `frames` frames and returns the belief after each.
+fn watch(cfg: &Config, setup: SequenceSetup, seed: u64, frames: usize) -> Vec<Belief> {
+    let plane = support(&setup);
+    let mut renderer = Renderer::new(setup.camera.intrinsics);
+    let mut sim = SequenceSim::new(cfg, setup, seed);
+    let mut est = GeometricEstimator::new(cfg.geometric.clone(), cfg.chain.link_count);
+    let [lo, hi] = cfg.chain.link_count;
+    let mut belief = Belief::uniform(1, lo as u32, hi as u32);
+    let mut out = Vec::new();
+    for f in 0..frames {
+        let sf = sim.step(&mut renderer);
+        let pts: Vec<[f32; 3]> = sf.frame.arm_points().collect();
+        est.observe(&ArmFrame {
+            index: f,
+            time_s: f as f64 / 30.0,
+            points: &pts,
+            skeleton: &[],
+            support: Some(plane),
+        });
+        belief.fuse(f as f64 / 30.0, &[("geometric", 1.0, &est.estimate())]);
+        out.push(belief.clone());
+    }
+    out
+}
+
+fn noise_free() -> Config {
+    let mut cfg = Config::default();
+    cfg.camera.noise.axial_scale = 0.0;
+    cfg.camera.noise.lateral_px = 0.0;
+    cfg
+}
+
+/// Noise-free clouds of a known 3-link chain seen from eight seeded viewpoints: the count
+/// must come out right in at least six, and the lengths to within a centimetre (median).
+/// (Not all eight: a joint that never bends in view, or a tip that always points away,
+/// is not recoverable from these frames; the figures in the README say how often.)
+#[test]
+fn recovers_a_chain_from_noise_free_clouds() {
+    let cfg = noise_free();
+    let lengths = [0.45, 0.35, 0.3];
+    let template = ChainTemplate {
+        links: lengths.iter().map(|&length| Link { length, radius: 0.03 }).collect(),
+        joints: None,
+    };
+    let mut right = 0;
+    let mut errors = Vec::new();
+    for seed in 1u64..=8 {
+        let setup = SequenceSetup::draw(&cfg, seed, Some(&template), MotionKind::Paper).unwrap();
+        let beliefs = watch(&cfg, setup, seed, 100);
+        let last = beliefs.last().unwrap();
+        assert_eq!(last.frames, 100);
+        let (n, _) = last.map_count();
+        if n == 3 {
+            right += 1;
+            let h = last.map_hypothesis();
+            errors.extend(h.links.iter().zip(lengths).map(|(e, t)| (e.length_m - t).abs()));
+        }
+    }
+    errors.sort_by(f64::total_cmp);
+    assert!(right >= 6, "count right in {right} of 8");
+    let median = errors[errors.len() / 2];
+    assert!(median < 0.01, "median link error {median} m");
+}
+
+#[test]
+fn posterior_is_uniform_without_evidence_and_concentrates_with_it() {
+    let cfg = noise_free();
+    let est = GeometricEstimator::new(cfg.geometric.clone(), [2, 6]);
+    let mut b = Belief::uniform(7, 2, 6);
+    b.fuse(0.0, &[("geometric", 1.0, &est.estimate())]);
+    for p in &b.posterior {
+        assert!((p - 0.2).abs() < 1e-12, "{:?}", b.posterior);
+    }
+    // Frames with nothing in them are no evidence either.
+    let mut est = GeometricEstimator::new(cfg.geometric.clone(), [2, 6]);
+    for i in 0..10 {
+        est.observe(&ArmFrame {
+            index: i,
+            time_s: 0.0,
+            points: &[],
+            skeleton: &[],
+            support: None,
+        });
+    }
+    b.fuse(0.3, &[("geometric", 1.0, &est.estimate())]);
+    assert!(b.posterior.iter().all(|p| (p - 0.2).abs() < 1e-12), "{:?}", b.posterior);
+
+    let template = ChainTemplate {
+        links: [0.4, 0.4].iter().map(|&length| Link { length, radius: 0.03 }).collect(),
+        joints: None,
+    };
+    let setup = SequenceSetup::draw(&cfg, 5, Some(&template), MotionKind::Paper).unwrap();
+    let beliefs = watch(&cfg, setup, 5, 60);
+    let early = beliefs[0].probability(2);
+    let late = beliefs.last().unwrap().probability(2);
+    assert!(late > 0.95 && late > early, "p(2) {early} -> {late}");
+}
+
+#[test]
+fn a_belief_round_trips_through_cbor_and_garbage_is_refused() {
+    let cfg = noise_free();
+    let template = ChainTemplate {
+        links: [0.4, 0.3].iter().map(|&length| Link { length, radius: 0.03 }).collect(),
+        joints: None,
+    };
+    let setup = SequenceSetup::draw(&cfg, 2, Some(&template), MotionKind::Paper).unwrap();
+    let b = watch(&cfg, setup, 2, 20).pop().unwrap();
+    let bytes = b.to_cbor();
+    assert_eq!(Belief::from_cbor(&bytes).unwrap(), b);
+    assert_eq!(b.version, BELIEF_VERSION);
+
+    let err = Belief::from_cbor(&bytes[..bytes.len() / 2]).unwrap_err().to_string();
+    assert!(err.contains("malformed CBOR"), "{err}");
+    let err = Belief::from_cbor(b"\xff\x00garbage").unwrap_err().to_string();
+    assert!(err.contains("malformed CBOR"), "{err}");
+
+    let mut bad = b.clone();
+    bad.posterior[0] += 0.5;
+    let err = Belief::from_cbor(&bad.to_cbor()).unwrap_err().to_string();
+    assert!(err.contains("sums to"), "{err}");
+    let mut bad = b.clone();
+    bad.version = 99;
+    let err = Belief::from_cbor(&bad.to_cbor()).unwrap_err().to_string();
+    assert!(err.contains("version 99"), "{err}");
+    let mut bad = b;
+    bad.hypotheses.pop();
+    let err = Belief::from_cbor(&bad.to_cbor()).unwrap_err().to_string();
+    assert!(err.contains("hypotheses"), "{err}");
+}
