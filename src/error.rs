@@ -65,6 +65,26 @@ pub enum Error {
     #[error("baseline: {0}")]
     Baseline(String),
 
+    /// Replaying a recorded sequence did not reproduce it.
+    #[error("sequence {sequence} frame {frame}: {reason}")]
+    Replay {
+        /// Sequence id.
+        sequence: u64,
+        /// Frame number.
+        frame: usize,
+        /// What differed.
+        reason: String,
+    },
+
+    /// A plot could not be drawn.
+    #[error("plot {path}: {reason}")]
+    Plot {
+        /// The file being drawn.
+        path: PathBuf,
+        /// What failed.
+        reason: String,
+    },
+
     /// An I/O operation on a named file failed.
     #[error("{path}: {source}")]
     Io {

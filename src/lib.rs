@@ -15,6 +15,7 @@
 //! - [`perception`]: from clouds to skeletons.
 //! - [`estimation`]: from observed arm frames to chain hypotheses.
 //! - [`belief`]: the fused, calibrated posterior over an arm's chain (CBOR on the wire).
+//! - [`eval`]: replaying a held-out corpus through estimators and scoring them.
 //! - [`corpus`]: the versioned on-disk corpus (CBOR shards) and its generator.
 //!
 //! SI units (metres, radians) throughout; the paper's 0.1 mm units appear only in reports.
@@ -27,6 +28,7 @@ pub mod config;
 pub mod corpus;
 pub mod error;
 pub mod estimation;
+pub mod eval;
 pub mod observe;
 pub mod perception;
 pub mod rng;

@@ -35,6 +35,27 @@ enum Command {
     /// Simulated scenes written in real sensor formats.
     #[command(subcommand)]
     Sim(SimCommand),
+    /// Score estimators on a held-out corpus (docs/eval.md defines every metric).
+    Eval {
+        /// Corpus directory (generated without --clouds; frames are re-rendered).
+        #[arg(long)]
+        corpus: PathBuf,
+        /// Estimators to evaluate, comma-separated; `a+b` fuses several.
+        #[arg(long, value_delimiter = ',', default_value = morph::eval::SKELETON_SPAN)]
+        estimators: Vec<String>,
+        /// Directory of trained models for learned estimators.
+        #[arg(long)]
+        models: Option<PathBuf>,
+        /// Evaluate only the first N sequences.
+        #[arg(long)]
+        limit: Option<usize>,
+        /// Print one JSON object keyed by estimator.
+        #[arg(long)]
+        json: bool,
+        /// Write the paper's figures (SVG) into this directory.
+        #[arg(long)]
+        plots: Option<PathBuf>,
+    },
     /// Run perception over a recording or a live Zenoh key and report each tracked arm.
     Observe {
         /// A .pcd, .ply, .cdr (PointCloud2) or .mcap (ROS 2 bag) file, a directory of clouds,
@@ -190,6 +211,35 @@ fn parse_pose(text: &str) -> Result<nalgebra::Isometry3<f64>> {
         }
     };
     Ok(record.to_isometry()?)
+}
+
+/// `morph eval`: builds the specs, runs the evaluation, prints and plots it.
+fn run_eval(
+    cfg: &Config,
+    corpus: PathBuf,
+    names: &[String],
+    models: Option<PathBuf>,
+    limit: Option<usize>,
+    json: bool,
+    plots: Option<PathBuf>,
+) -> Result<ExitCode> {
+    let specs = morph::eval::estimator_specs(names, models.as_deref(), cfg)?;
+    let opts = morph::eval::EvalOptions { corpus, limit };
+    let promised = corpus::Manifest::read(&opts.corpus).map_or(0, |m| m.sequences);
+    let total = limit.map_or(promised, |l| promised.min(l as u64));
+    let bar = progress_bar(total, "sequences");
+    let report = morph::eval::evaluate(cfg, &opts, &specs, &|n| bar.set_position(n))?;
+    bar.finish_and_clear();
+    if json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print!("{}", report.table());
+    }
+    if let Some(dir) = plots {
+        let files = morph::eval::plots::write_plots(&report, &dir)?;
+        eprintln!("{} plots written to {}", files.len(), dir.display());
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 fn main() -> ExitCode {
@@ -363,6 +413,14 @@ fn run(cli: Cli) -> Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
+        Command::Eval {
+            corpus,
+            estimators,
+            models,
+            limit,
+            json,
+            plots,
+        } => run_eval(&cfg, corpus, &estimators, models, limit, json, plots),
         Command::Bench(BenchCommand::Perception { json, frames, open3d }) => {
             let bench = if open3d {
                 morph::bench::run_perception_vs_open3d(frames)?

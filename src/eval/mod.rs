@@ -1,0 +1,671 @@
+//! `morph eval`: replays a held-out corpus through estimators and scores the fused beliefs
+//! against the recorded ground truth (metric definitions in docs/eval.md).
+//!
+//! **Replay.** Corpora for evaluation are generated without clouds, so every sequence is
+//! re-simulated from its record: the recorded chain, camera and scene ([`SequenceRecord::setup`])
+//! and the sequence seed drive [`SequenceSim`] exactly as `corpus::generate` did, and each
+//! frame's joint positions are checked against the record (a corpus made under another
+//! configuration is refused, naming the sequence and frame). The arm's points are taken
+//! from the simulation's per-point labels: they stand in for perception's arm segmentation,
+//! whose quality issue 3 measured separately, so these figures isolate estimation. The
+//! skeleton comes from a per-sequence warm [`Skeletoniser`] fed exactly as the corpus
+//! recorder fed it, and the support plane is the world's z = 0 plane in the camera frame.
+
+pub mod metrics;
+pub mod plots;
+pub mod reference;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use nalgebra::Point3;
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::belief::Belief;
+use crate::config::{Config, MotionKind};
+use crate::corpus::{Manifest, SequenceRecord, read_shard, shard_paths};
+use crate::error::{Error, Result};
+use crate::estimation::{ArmFrame, Estimator, P, Plane};
+use crate::perception::Skeletoniser;
+use crate::sim::{Renderer, SequenceSim};
+
+pub use reference::{SKELETON_SPAN, SkeletonSpan};
+
+/// Largest difference allowed between replayed and recorded joint positions.
+pub const REPLAY_TOLERANCE: f64 = 1e-6;
+/// Posterior probability of the true count that counts as confident.
+pub const CONFIDENT: f64 = 0.95;
+/// Bins of the expected calibration error.
+pub const ECE_BINS: usize = 10;
+
+/// Ground truth of one frame, camera frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameTruth {
+    /// The n + 1 link endpoint vertices, base first (joint j_i is vertex i + 1), metres.
+    pub vertices: Vec<[f64; 3]>,
+    /// Joint axes (unit), j_0 first.
+    pub joint_axes: Vec<[f64; 3]>,
+}
+
+/// One replayed frame: what an estimator sees, and the truth behind it.
+#[derive(Debug, Clone)]
+pub struct ReplayFrame {
+    /// Frame number from 0.
+    pub index: usize,
+    /// Time since the first frame, s.
+    pub time_s: f64,
+    /// The arm's points (simulation labels), camera frame.
+    pub points: Vec<P>,
+    /// The skeleton, base first, camera frame.
+    pub skeleton: Vec<P>,
+    /// The support plane (world z = 0) in the camera frame, normal up.
+    pub support: Plane,
+    /// Ground truth.
+    pub truth: FrameTruth,
+}
+
+impl ReplayFrame {
+    /// The estimator's view of this frame.
+    pub fn arm_frame(&self) -> ArmFrame<'_> {
+        ArmFrame {
+            index: self.index,
+            time_s: self.time_s,
+            points: &self.points,
+            skeleton: &self.skeleton,
+            support: Some(self.support),
+        }
+    }
+}
+
+/// Re-simulates recorded sequences, reusing its renderer and skeletoniser.
+pub struct Replayer {
+    renderer: Renderer,
+    skeletoniser: Skeletoniser,
+}
+
+impl Replayer {
+    /// A replayer for `cfg`'s camera and skeleton settings (as `corpus::generate::Recorder`).
+    pub fn new(cfg: &Config) -> Self {
+        let intr = crate::sensor::DepthCamera::from_config(&cfg.camera, nalgebra::Isometry3::identity()).intrinsics;
+        Self {
+            renderer: Renderer::new(intr),
+            skeletoniser: Skeletoniser::new(cfg.skeleton.clone()),
+        }
+    }
+
+    /// Replays `record` frame by frame, calling `visit` on each; fails naming the
+    /// sequence and frame when the simulation does not reproduce the recorded joints.
+    pub fn replay(&mut self, cfg: &Config, record: &SequenceRecord, visit: &mut dyn FnMut(&ReplayFrame)) -> Result<()> {
+        let bad = |frame: usize, reason: String| Error::Replay {
+            sequence: record.id,
+            frame,
+            reason,
+        };
+        let setup = record.setup().map_err(|e| bad(0, e.to_string()))?;
+        let cam_from_world = setup.camera.world_from_camera.inverse();
+        let rot = cam_from_world.rotation;
+        let base = (cam_from_world * Point3::from(setup.chain.base.translation.vector))
+            .coords
+            .cast::<f32>();
+        let r_wc = setup.camera.world_from_camera.rotation.to_rotation_matrix();
+        let n = r_wc.matrix().row(2).transpose();
+        let support = Plane {
+            normal: [n.x, n.y, n.z],
+            offset: setup.camera.world_from_camera.translation.z,
+        };
+        if setup.camera.intrinsics != *self.renderer.intrinsics() {
+            self.renderer = Renderer::new(setup.camera.intrinsics);
+        }
+        let mut sim = SequenceSim::new(cfg, setup, record.seed);
+        self.skeletoniser.reset();
+        for (i, rec) in record.frames.iter().enumerate() {
+            let f = sim.step(&mut self.renderer);
+            if f.q.len() != rec.joint_positions.len() {
+                return Err(bad(
+                    i,
+                    format!("{} joints replayed, {} recorded", f.q.len(), rec.joint_positions.len()),
+                ));
+            }
+            if let Some((j, (a, b))) = f.q.iter().zip(&rec.joint_positions).enumerate().find(|(_, (a, b))| {
+                let d = (*a - *b).abs();
+                d.is_nan() || d > REPLAY_TOLERANCE
+            }) {
+                return Err(bad(
+                    i,
+                    format!(
+                        "joint {j} replays at {a} but was recorded at {b}: the corpus was made with another configuration"
+                    ),
+                ));
+            }
+            let points: Vec<P> = f.frame.arm_points().collect();
+            let skeleton = self
+                .skeletoniser
+                .skeletonise(points.iter().copied(), Some(base.into()))
+                .points;
+            let truth = FrameTruth {
+                vertices: f
+                    .pose
+                    .vertices
+                    .iter()
+                    .map(|v| (cam_from_world * v).coords.into())
+                    .collect(),
+                joint_axes: f.pose.joint_axes.iter().map(|a| (rot * a).into()).collect(),
+            };
+            visit(&ReplayFrame {
+                index: f.index,
+                time_s: rec.time_s,
+                points,
+                skeleton,
+                support,
+                truth,
+            });
+        }
+        Ok(())
+    }
+
+    /// Replays `record` and keeps every frame (tests, small sequences).
+    pub fn replay_all(&mut self, cfg: &Config, record: &SequenceRecord) -> Result<Vec<ReplayFrame>> {
+        let mut out = Vec::with_capacity(record.frames.len());
+        self.replay(cfg, record, &mut |f| out.push(f.clone()))?;
+        Ok(out)
+    }
+}
+
+/// Builds a fresh estimator (one per sequence).
+pub type EstimatorFactory = Box<dyn Fn() -> Box<dyn Estimator> + Send + Sync>;
+
+/// A named estimator configuration: one or more weighted estimators fused into a belief.
+pub struct EstimatorSpec {
+    /// Name in reports (a JSON key).
+    pub name: String,
+    /// Each part's weight (a tempering exponent, see [`Belief::fuse`]) and factory.
+    pub parts: Vec<(f64, EstimatorFactory)>,
+}
+
+/// The estimators `eval` knows, by name. A name may fuse several with `+` (weights 1).
+pub const KNOWN_ESTIMATORS: &[&str] = &[SKELETON_SPAN];
+
+/// Builds specs for `names` (each `a` or `a+b+…`). `models_dir` is where learned
+/// estimators will find their weights; the reference estimator needs none.
+pub fn estimator_specs(names: &[String], models_dir: Option<&Path>, cfg: &Config) -> Result<Vec<EstimatorSpec>> {
+    let _ = models_dir;
+    let mut specs = Vec::with_capacity(names.len());
+    for name in names {
+        let mut parts: Vec<(f64, EstimatorFactory)> = Vec::new();
+        for part in name.split('+').map(str::trim) {
+            let factory: EstimatorFactory = match part {
+                SKELETON_SPAN => {
+                    let cfg = cfg.clone();
+                    Box::new(move || Box::new(SkeletonSpan::new(&cfg)) as Box<dyn Estimator>)
+                }
+                other => {
+                    return Err(Error::Config(format!(
+                        "unknown estimator {other:?} in {name:?} (known: {})",
+                        KNOWN_ESTIMATORS.join(", ")
+                    )));
+                }
+            };
+            parts.push((1.0, factory));
+        }
+        specs.push(EstimatorSpec {
+            name: name.clone(),
+            parts,
+        });
+    }
+    Ok(specs)
+}
+
+/// Errors of one located joint of a sequence's MAP hypothesis.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct JointError {
+    /// Distance to the true joint centre at the estimate's frame, metres.
+    pub position_m: f64,
+    /// Angle between estimated and true axis lines, degrees.
+    pub axis_deg: f64,
+}
+
+/// One sequence under one spec.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SequenceOutcome {
+    /// Sequence id.
+    pub id: u64,
+    /// True link count.
+    pub true_count: u32,
+    /// True link lengths, metres.
+    pub true_lengths: Vec<f64>,
+    /// Whether every joint was observable.
+    pub fully_observable: bool,
+    /// p(true count) after each frame.
+    pub p_true: Vec<f64>,
+    /// The belief after the last frame.
+    pub belief: Belief,
+    /// Errors of the MAP hypothesis's joints (only when its count is right).
+    pub joint_errors: Vec<JointError>,
+}
+
+impl SequenceOutcome {
+    /// MAP link count of the final belief.
+    pub fn map_count(&self) -> u32 {
+        self.belief.map_count().0
+    }
+
+    /// Predicted total length (MAP hypothesis), metres; `None` when it carries no lengths.
+    pub fn predicted_total_m(&self) -> Option<f64> {
+        let h = self.belief.map_hypothesis();
+        (!h.links.is_empty()).then(|| h.total_length())
+    }
+
+    /// True total length, metres.
+    pub fn true_total_m(&self) -> f64 {
+        self.true_lengths.iter().sum()
+    }
+}
+
+/// One spec's estimators and belief while a sequence runs.
+struct Running {
+    parts: Vec<(f64, Box<dyn Estimator>)>,
+    belief: Belief,
+    p_true: Vec<f64>,
+}
+
+/// Runs every spec over one sequence (one replay feeds them all).
+pub fn evaluate_sequence(
+    cfg: &Config,
+    replayer: &mut Replayer,
+    record: &SequenceRecord,
+    specs: &[EstimatorSpec],
+) -> Result<Vec<SequenceOutcome>> {
+    let (min, max) = (cfg.chain.link_count[0] as u32, cfg.chain.link_count[1] as u32);
+    let true_count = record.link_count() as u32;
+    let mut running: Vec<Running> = specs
+        .iter()
+        .map(|s| Running {
+            parts: s.parts.iter().map(|(w, f)| (*w, f())).collect(),
+            belief: Belief::uniform(0, min, max),
+            p_true: Vec::with_capacity(record.frames.len()),
+        })
+        .collect();
+    let mut truths: Vec<FrameTruth> = Vec::with_capacity(record.frames.len());
+    replayer.replay(cfg, record, &mut |frame| {
+        let af = frame.arm_frame();
+        for Running { parts, belief, p_true } in running.iter_mut() {
+            for (_, e) in parts.iter_mut() {
+                e.observe(&af);
+            }
+            let estimates: Vec<_> = parts
+                .iter()
+                .map(|(w, e)| (e.name().to_string(), *w, e.estimate()))
+                .collect();
+            let refs: Vec<(&str, f64, &crate::estimation::Estimate)> =
+                estimates.iter().map(|(n, w, e)| (n.as_str(), *w, e)).collect();
+            belief.fuse(frame.time_s, &refs);
+            p_true.push(belief.probability(true_count));
+        }
+        truths.push(frame.truth.clone());
+    })?;
+    let true_lengths: Vec<f64> = record.chain.links.iter().map(|l| l.length_m).collect();
+    Ok(running
+        .into_iter()
+        .map(|Running { belief, p_true, .. }| {
+            let joint_errors = if belief.map_count().0 == true_count {
+                joint_errors(belief.map_hypothesis(), &truths)
+            } else {
+                Vec::new()
+            };
+            SequenceOutcome {
+                id: record.id,
+                true_count,
+                true_lengths: true_lengths.clone(),
+                fully_observable: record.fully_observable(),
+                p_true,
+                belief,
+                joint_errors,
+            }
+        })
+        .collect())
+}
+
+/// Errors of a hypothesis's joints against per-frame truth (joint i ↔ vertex i + 1).
+pub fn joint_errors(h: &crate::estimation::Hypothesis, truths: &[FrameTruth]) -> Vec<JointError> {
+    h.joints
+        .iter()
+        .enumerate()
+        .filter_map(|(i, j)| {
+            let t = truths.get(j.frame as usize)?;
+            let centre = *t.vertices.get(i + 1)?;
+            let axis = *t.joint_axes.get(i)?;
+            Some(JointError {
+                position_m: metrics::distance(j.position, centre),
+                axis_deg: metrics::line_angle_deg(j.axis, axis)?,
+            })
+        })
+        .collect()
+}
+
+/// What to evaluate.
+#[derive(Debug, Clone)]
+pub struct EvalOptions {
+    /// Corpus directory.
+    pub corpus: PathBuf,
+    /// Evaluate only the first `limit` sequences.
+    pub limit: Option<usize>,
+}
+
+/// The corpus an evaluation ran on.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CorpusInfo {
+    /// Directory.
+    pub dir: PathBuf,
+    /// Sequences evaluated.
+    pub sequences: usize,
+    /// Corpus seed (from the manifest).
+    pub seed: u64,
+    /// Motion generator.
+    pub motion: MotionKind,
+    /// Frames per sequence (from the manifest).
+    pub frames: u32,
+    /// Whether the manifest's configuration equals the one evaluated with.
+    pub config_matches_manifest: bool,
+}
+
+/// Every metric of one spec (definitions in docs/eval.md); `None` is JSON `null`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SpecMetrics {
+    /// Sequences scored.
+    pub sequences: usize,
+    /// Fraction whose final MAP count is the true count.
+    pub link_count_accuracy: Option<f64>,
+    /// Accuracy per true count (the paper's Fig. 5).
+    pub per_count_accuracy: BTreeMap<u32, f64>,
+    /// Sequences per true count.
+    pub per_count_sequences: BTreeMap<u32, usize>,
+    /// Counts of the confusion matrix's rows and columns.
+    pub confusion_counts: Vec<u32>,
+    /// `confusion[true][pred]`, sequences.
+    pub confusion: Vec<Vec<u64>>,
+    /// Mean |n̂ − n|, links.
+    pub mean_link_count_error: Option<f64>,
+    /// |Σ n − Σ n̂| / t, links (the paper's Fig. 4).
+    pub paper_link_count_error: Option<f64>,
+    /// Median |Σ l̂ − Σ l| over sequences (MAP hypothesis), metres.
+    pub total_length_error_median_m: Option<f64>,
+    /// Mean of the same, metres.
+    pub total_length_error_mean_m: Option<f64>,
+    /// 90th percentile of the same, metres.
+    pub total_length_error_p90_m: Option<f64>,
+    /// The median in the paper's 0.1 mm units.
+    pub total_length_error_median_paper_units: Option<f64>,
+    /// Sequences whose MAP hypothesis carried lengths.
+    pub total_length_sequences: usize,
+    /// Median |l̂_i − l_i| over links of sequences with the right MAP count, metres.
+    pub link_length_error_median_m: Option<f64>,
+    /// Links that median is over.
+    pub link_length_links: usize,
+    /// Median distance of located joints to the true joint centres, metres.
+    pub joint_position_error_median_m: Option<f64>,
+    /// Median line angle between located and true joint axes, degrees.
+    pub joint_axis_error_median_deg: Option<f64>,
+    /// Joints those medians are over.
+    pub joints_located: usize,
+    /// Expected calibration error of the final MAP confidence, 10 bins.
+    pub ece: Option<f64>,
+    /// Median frames until p(true count) ≥ 0.95 (never = +∞; null if the median is +∞).
+    pub frames_to_confident_median: Option<f64>,
+    /// Fraction of sequences that ever reached p(true count) ≥ 0.95.
+    pub confident_fraction: Option<f64>,
+    /// Accuracy on the fully observable sequences.
+    pub observable_accuracy: Option<f64>,
+    /// Fraction of sequences fully observable: the stated upper bound on accuracy.
+    pub observable_fraction: Option<f64>,
+    /// `observable_fraction − link_count_accuracy`.
+    pub accuracy_gap_to_observable: Option<f64>,
+}
+
+/// Computes a spec's metrics from its outcomes.
+pub fn spec_metrics(outcomes: &[SequenceOutcome], min_links: u32, max_links: u32) -> SpecMetrics {
+    use metrics::*;
+    let pred: Vec<u32> = outcomes.iter().map(SequenceOutcome::map_count).collect();
+    let truth: Vec<u32> = outcomes.iter().map(|o| o.true_count).collect();
+    let mut per_count_sequences = BTreeMap::new();
+    for t in &truth {
+        *per_count_sequences.entry(*t).or_insert(0) += 1;
+    }
+    let total_errors: Vec<f64> = outcomes
+        .iter()
+        .filter_map(|o| o.predicted_total_m().map(|p| (p - o.true_total_m()).abs()))
+        .collect();
+    let link_errors: Vec<f64> = outcomes
+        .iter()
+        .filter(|o| o.map_count() == o.true_count)
+        .flat_map(|o| {
+            let h = o.belief.map_hypothesis();
+            h.links
+                .iter()
+                .zip(&o.true_lengths)
+                .map(|(l, t)| (l.length_m - t).abs())
+                .collect::<Vec<_>>()
+        })
+        .collect();
+    let joint_pos: Vec<f64> = outcomes
+        .iter()
+        .flat_map(|o| o.joint_errors.iter().map(|j| j.position_m))
+        .collect();
+    let joint_axis: Vec<f64> = outcomes
+        .iter()
+        .flat_map(|o| o.joint_errors.iter().map(|j| j.axis_deg))
+        .collect();
+    let conf: Vec<f64> = outcomes.iter().map(|o| o.belief.map_count().1).collect();
+    let correct: Vec<bool> = pred.iter().zip(&truth).map(|(p, t)| p == t).collect();
+    let to_conf: Vec<Option<usize>> = outcomes
+        .iter()
+        .map(|o| frames_to_confident(&o.p_true, CONFIDENT))
+        .collect();
+    let (obs_pred, obs_truth): (Vec<u32>, Vec<u32>) = outcomes
+        .iter()
+        .filter(|o| o.fully_observable)
+        .map(|o| (o.map_count(), o.true_count))
+        .unzip();
+    let n = outcomes.len();
+    let frac = |k: usize| (n > 0).then(|| k as f64 / n as f64);
+    let link_count_accuracy = accuracy(&pred, &truth);
+    let observable_fraction = frac(obs_truth.len());
+    let median_total = finite(median(&total_errors));
+    SpecMetrics {
+        sequences: n,
+        link_count_accuracy,
+        per_count_accuracy: per_count_accuracy(&pred, &truth),
+        per_count_sequences,
+        confusion_counts: (min_links..=max_links).collect(),
+        confusion: confusion(&pred, &truth, min_links, max_links),
+        mean_link_count_error: mean_link_count_error(&pred, &truth),
+        paper_link_count_error: paper_link_count_error(&pred, &truth),
+        total_length_error_median_m: median_total,
+        total_length_error_mean_m: finite(mean(&total_errors)),
+        total_length_error_p90_m: finite(quantile(&total_errors, 0.9)),
+        total_length_error_median_paper_units: median_total.map(|m| m / PAPER_UNIT_M),
+        total_length_sequences: total_errors.len(),
+        link_length_error_median_m: finite(median(&link_errors)),
+        link_length_links: link_errors.len(),
+        joint_position_error_median_m: finite(median(&joint_pos)),
+        joint_axis_error_median_deg: finite(median(&joint_axis)),
+        joints_located: joint_pos.len(),
+        ece: ece(&conf, &correct, ECE_BINS),
+        frames_to_confident_median: median_frames_to_confident(&to_conf),
+        confident_fraction: frac(to_conf.iter().filter(|f| f.is_some()).count()),
+        observable_accuracy: accuracy(&obs_pred, &obs_truth),
+        observable_fraction,
+        accuracy_gap_to_observable: observable_fraction.zip(link_count_accuracy).map(|(o, a)| o - a),
+    }
+}
+
+/// A finished evaluation.
+#[derive(Debug, Clone, Serialize)]
+pub struct EvalReport {
+    /// The corpus.
+    pub corpus: CorpusInfo,
+    /// Metrics per spec, keyed by spec name (flattened next to `corpus` in JSON).
+    #[serde(flatten)]
+    pub estimators: BTreeMap<String, SpecMetrics>,
+    /// Per spec, every sequence's outcome in sequence order (not serialised).
+    #[serde(skip)]
+    pub outcomes: BTreeMap<String, Vec<SequenceOutcome>>,
+    /// Spec names in the order given.
+    #[serde(skip)]
+    pub order: Vec<String>,
+}
+
+/// Reads up to `limit` sequences of the corpus in `dir`, in id order.
+pub fn read_sequences(dir: &Path, limit: Option<usize>) -> Result<Vec<SequenceRecord>> {
+    let mut out = Vec::new();
+    for p in shard_paths(dir)? {
+        if limit.is_some_and(|l| out.len() >= l) {
+            break;
+        }
+        out.extend(read_shard(&p)?.sequences);
+    }
+    if let Some(l) = limit {
+        out.truncate(l);
+    }
+    Ok(out)
+}
+
+/// Evaluates `specs` on the corpus; `progress` gets the number of sequences finished.
+pub fn evaluate(
+    cfg: &Config,
+    opts: &EvalOptions,
+    specs: &[EstimatorSpec],
+    progress: &(dyn Fn(u64) + Sync),
+) -> Result<EvalReport> {
+    cfg.validate()?;
+    let corpus_err = |reason: String| Error::Corpus {
+        path: opts.corpus.clone(),
+        reason,
+    };
+    if specs.is_empty() {
+        return Err(corpus_err("no estimators to evaluate".into()));
+    }
+    let mut seen = std::collections::BTreeSet::new();
+    for s in specs {
+        if s.name == "corpus" || !seen.insert(s.name.as_str()) {
+            return Err(Error::Config(format!(
+                "estimator spec name {:?} is reserved or repeated",
+                s.name
+            )));
+        }
+        if s.parts.is_empty() {
+            return Err(Error::Config(format!("estimator spec {:?} has no parts", s.name)));
+        }
+    }
+    let manifest = Manifest::read(&opts.corpus)?;
+    if manifest.config != *cfg {
+        tracing::warn!(
+            corpus = %opts.corpus.display(),
+            "the corpus manifest's configuration differs from the one evaluated with"
+        );
+    }
+    let records = read_sequences(&opts.corpus, opts.limit)?;
+    if records.is_empty() {
+        return Err(corpus_err("holds no sequences".into()));
+    }
+    let done = std::sync::atomic::AtomicU64::new(0);
+    let per_seq: Vec<Vec<SequenceOutcome>> = records
+        .par_iter()
+        .map_init(
+            || Replayer::new(cfg),
+            |rp, rec| {
+                let r = evaluate_sequence(cfg, rp, rec, specs);
+                progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
+                r
+            },
+        )
+        .collect::<Result<_>>()?;
+    let (min, max) = (cfg.chain.link_count[0] as u32, cfg.chain.link_count[1] as u32);
+    let mut outcomes = BTreeMap::new();
+    let mut estimators = BTreeMap::new();
+    for (k, s) in specs.iter().enumerate() {
+        let o: Vec<SequenceOutcome> = per_seq.iter().map(|v| v[k].clone()).collect();
+        estimators.insert(s.name.clone(), spec_metrics(&o, min, max));
+        outcomes.insert(s.name.clone(), o);
+    }
+    tracing::info!(sequences = records.len(), specs = specs.len(), "evaluation finished");
+    Ok(EvalReport {
+        corpus: CorpusInfo {
+            dir: opts.corpus.clone(),
+            sequences: records.len(),
+            seed: manifest.seed,
+            motion: manifest.motion,
+            frames: manifest.frames,
+            config_matches_manifest: manifest.config == *cfg,
+        },
+        estimators,
+        outcomes,
+        order: specs.iter().map(|s| s.name.clone()).collect(),
+    })
+}
+
+fn cell(x: Option<f64>, scale: f64, digits: usize) -> String {
+    x.map_or_else(|| "-".into(), |v| format!("{:.*}", digits, v * scale))
+}
+
+impl EvalReport {
+    /// One row per spec, as text.
+    pub fn table(&self) -> String {
+        let mut out = format!(
+            "{} sequences from {} (seed {}, motion {}); arm points from simulation labels\n\n",
+            self.corpus.sequences,
+            self.corpus.dir.display(),
+            self.corpus.seed,
+            self.corpus.motion
+        );
+        out += &format!(
+            "{:<24}{:>8}{:>8}{:>8}{:>8}{:>9}{:>9}{:>9}{:>9}{:>8}{:>7}{:>11}\n",
+            "estimator",
+            "acc %",
+            "obs %",
+            "bound %",
+            "|Δn|",
+            "paper Δn",
+            "Σl mm",
+            "l_i mm",
+            "j_i mm",
+            "axis °",
+            "ECE",
+            "→0.95 (%)"
+        );
+        for name in &self.order {
+            let Some(m) = self.estimators.get(name) else { continue };
+            let conf = format!(
+                "{} ({})",
+                cell(m.frames_to_confident_median, 1.0, 0),
+                cell(m.confident_fraction, 100.0, 0)
+            );
+            out += &format!(
+                "{:<24}{:>8}{:>8}{:>8}{:>8}{:>9}{:>9}{:>9}{:>9}{:>8}{:>7}{:>11}\n",
+                name,
+                cell(m.link_count_accuracy, 100.0, 1),
+                cell(m.observable_accuracy, 100.0, 1),
+                cell(m.observable_fraction, 100.0, 1),
+                cell(m.mean_link_count_error, 1.0, 2),
+                cell(m.paper_link_count_error, 1.0, 2),
+                cell(m.total_length_error_median_m, 1e3, 1),
+                cell(m.link_length_error_median_m, 1e3, 1),
+                cell(m.joint_position_error_median_m, 1e3, 1),
+                cell(m.joint_axis_error_median_deg, 1.0, 1),
+                cell(m.ece, 1.0, 3),
+                conf
+            );
+        }
+        for name in &self.order {
+            let Some(m) = self.estimators.get(name) else { continue };
+            let per: Vec<String> = m
+                .per_count_accuracy
+                .iter()
+                .map(|(n, a)| format!("{n}: {:.1}% of {}", 100.0 * a, m.per_count_sequences[n]))
+                .collect();
+            out += &format!("\n{name} per count: {}", per.join(", "));
+        }
+        out.push('\n');
+        out
+    }
+}

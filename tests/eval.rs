@@ -1,0 +1,166 @@
+//! `morph eval`: replay fidelity, refusal of foreign corpora, the JSON report, plots, determinism.
+
+use std::path::Path;
+use std::process::Command;
+
+use morph::config::{Config, MotionKind};
+use morph::corpus::{self, GenerateOptions};
+use morph::eval::{self, EvalOptions, Replayer};
+
+fn make_corpus(cfg: &Config, out: &Path, sequences: u64, frames: u32, seed: u64) {
+    let opts = GenerateOptions {
+        out: out.to_path_buf(),
+        sequences,
+        frames,
+        seed,
+        motion: MotionKind::Paper,
+        chains: None,
+        clouds: false,
+        shard_size: 4,
+        jobs: Some(2),
+    };
+    corpus::generate(cfg, &opts, &|_| {}).unwrap();
+}
+
+fn specs(cfg: &Config) -> Vec<eval::EstimatorSpec> {
+    let names = vec![
+        eval::SKELETON_SPAN.to_string(),
+        format!("{}+{}", eval::SKELETON_SPAN, eval::SKELETON_SPAN),
+    ];
+    eval::estimator_specs(&names, None, cfg).unwrap()
+}
+
+#[test]
+fn replay_reproduces_recorded_joints_and_skeletons() {
+    let cfg = Config::default();
+    let dir = tempfile::tempdir().unwrap();
+    make_corpus(&cfg, dir.path(), 4, 20, 7);
+    let records = eval::read_sequences(dir.path(), None).unwrap();
+    assert_eq!(records.len(), 4);
+    let mut rp = Replayer::new(&cfg);
+    for r in &records {
+        let frames = rp.replay_all(&cfg, r).unwrap();
+        assert_eq!(frames.len(), r.frames.len());
+        for (f, rec) in frames.iter().zip(&r.frames) {
+            assert_eq!(f.skeleton, rec.skeleton, "sequence {} frame {}", r.id, rec.frame);
+            assert_eq!(f.truth.vertices.len(), r.link_count() + 1);
+            // The support normal is a unit vector; the base stands on the plane.
+            let n = f.support.normal;
+            assert!(((n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt() - 1.0).abs() < 1e-9);
+            let b = f.truth.vertices[0];
+            let h = n[0] * b[0] + n[1] * b[1] + n[2] * b[2] + f.support.offset;
+            assert!(h.abs() < 1e-6, "base is {h} m off the support plane");
+            assert_eq!(f.points.len() as u32, rec.link_points.iter().sum::<u32>());
+        }
+    }
+}
+
+#[test]
+fn corpus_from_another_configuration_is_refused_naming_the_sequence() {
+    let cfg = Config::default();
+    let dir = tempfile::tempdir().unwrap();
+    make_corpus(&cfg, dir.path(), 2, 15, 3);
+    let mut other = cfg.clone();
+    other.motion.speed_deg_s = [cfg.motion.speed_deg_s[0] * 2.0, cfg.motion.speed_deg_s[1] * 2.0];
+    let e = eval::evaluate(
+        &other,
+        &EvalOptions {
+            corpus: dir.path().to_path_buf(),
+            limit: None,
+        },
+        &specs(&other),
+        &|_| {},
+    )
+    .unwrap_err();
+    let msg = e.to_string();
+    assert!(msg.contains("sequence 0 frame"), "{msg}");
+}
+
+const REQUIRED: &[&str] = &[
+    "link_count_accuracy",
+    "per_count_accuracy",
+    "mean_link_count_error",
+    "total_length_error_median_m",
+    "link_length_error_median_m",
+    "frames_to_confident_median",
+    "ece",
+    "observable_accuracy",
+];
+
+#[test]
+fn json_report_has_every_key_plots_are_svg_and_runs_are_deterministic() {
+    let cfg = Config::default();
+    let dir = tempfile::tempdir().unwrap();
+    make_corpus(&cfg, dir.path(), 12, 30, 11);
+    let plots = tempfile::tempdir().unwrap();
+    let run = |limit: Option<usize>, plots: Option<&Path>| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_morph"));
+        c.arg("eval")
+            .arg("--corpus")
+            .arg(dir.path())
+            .arg("--estimators")
+            .arg("skeleton-span,skeleton-span+skeleton-span")
+            .arg("--json");
+        if let Some(l) = limit {
+            c.arg("--limit").arg(l.to_string());
+        }
+        if let Some(p) = plots {
+            c.arg("--plots").arg(p);
+        }
+        let out = c.output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8(out.stdout).unwrap()
+    };
+    let a = run(None, Some(plots.path()));
+    let v: serde_json::Value = serde_json::from_str(&a).unwrap();
+    assert_eq!(v["corpus"]["sequences"], 12);
+    assert_eq!(v["corpus"]["seed"], 11);
+    for name in ["skeleton-span", "skeleton-span+skeleton-span"] {
+        let m = &v[name];
+        for k in REQUIRED {
+            assert!(m.get(k).is_some(), "{name} lacks {k}");
+        }
+        let acc = m["link_count_accuracy"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&acc));
+        assert_eq!(m["sequences"], 12);
+    }
+    assert!(!a.contains("NaN"));
+    assert_eq!(a, run(None, None), "two runs, two reports");
+    let limited: serde_json::Value = serde_json::from_str(&run(Some(5), None)).unwrap();
+    assert_eq!(limited["corpus"]["sequences"], 5);
+
+    let files: Vec<_> = std::fs::read_dir(plots.path())
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    assert_eq!(files.len(), 6, "three plots per spec: {files:?}");
+    for f in files {
+        let text = std::fs::read_to_string(&f).unwrap();
+        assert!(
+            text.starts_with("<svg") && text.trim_end().ends_with("</svg>"),
+            "{}",
+            f.display()
+        );
+    }
+}
+
+#[test]
+fn library_report_matches_sequence_order_and_table_names_each_spec() {
+    let cfg = Config::default();
+    let dir = tempfile::tempdir().unwrap();
+    make_corpus(&cfg, dir.path(), 6, 12, 5);
+    let opts = EvalOptions {
+        corpus: dir.path().to_path_buf(),
+        limit: None,
+    };
+    let r = eval::evaluate(&cfg, &opts, &specs(&cfg), &|_| {}).unwrap();
+    let ids: Vec<u64> = r.outcomes["skeleton-span"].iter().map(|o| o.id).collect();
+    assert_eq!(ids, (0..6).collect::<Vec<_>>());
+    for o in &r.outcomes["skeleton-span"] {
+        assert_eq!(o.p_true.len(), 12);
+        assert!(o.p_true.iter().all(|p| (0.0..=1.0).contains(p)));
+    }
+    let t = r.table();
+    assert!(t.contains("skeleton-span+skeleton-span"), "{t}");
+    assert!(eval::estimator_specs(&["nonesuch".into()], None, &cfg).is_err());
+}
