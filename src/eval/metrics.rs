@@ -138,7 +138,7 @@ pub fn line_angle_deg(a: [f64; 3], b: [f64; 3]) -> Option<f64> {
     let dot = a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
     let na = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
     let nb = (b[0] * b[0] + b[1] * b[1] + b[2] * b[2]).sqrt();
-    if !(na > 0.0 && nb > 0.0) || !dot.is_finite() {
+    if !(na > 0.0 && nb > 0.0 && dot.is_finite()) {
         return None;
     }
     Some((dot.abs() / (na * nb)).clamp(0.0, 1.0).acos().to_degrees())

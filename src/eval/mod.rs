@@ -569,7 +569,9 @@ pub fn evaluate(
         return Err(corpus_err("holds no sequences".into()));
     }
     let done = std::sync::atomic::AtomicU64::new(0);
-    let per_seq: Vec<Vec<SequenceOutcome>> = records
+    // Collect every result before failing, so the error named is the first in sequence
+    // order whatever the thread timing.
+    let results: Vec<Result<Vec<SequenceOutcome>>> = records
         .par_iter()
         .map_init(
             || Replayer::new(cfg),
@@ -579,7 +581,8 @@ pub fn evaluate(
                 r
             },
         )
-        .collect::<Result<_>>()?;
+        .collect();
+    let per_seq: Vec<Vec<SequenceOutcome>> = results.into_iter().collect::<Result<_>>()?;
     let (min, max) = (cfg.chain.link_count[0] as u32, cfg.chain.link_count[1] as u32);
     let mut outcomes = BTreeMap::new();
     let mut estimators = BTreeMap::new();
@@ -667,5 +670,90 @@ impl EvalReport {
         }
         out.push('\n');
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::estimation::{Hypothesis, JointEstimate};
+
+    #[test]
+    fn joint_errors_use_the_estimates_frame_and_vertex_i_plus_one() {
+        let truth = |z: f64| FrameTruth {
+            vertices: vec![[0.0, 0.0, z], [0.0, 0.0, z + 1.0], [0.0, 0.0, z + 2.0]],
+            joint_axes: vec![[1.0, 0.0, 0.0]],
+        };
+        let truths = vec![truth(0.0), truth(10.0)];
+        let h = Hypothesis {
+            link_count: 2,
+            links: Vec::new(),
+            joints: vec![JointEstimate {
+                frame: 1,
+                position: [0.0, 0.1, 11.0],
+                axis: [0.0, -1.0, 0.0],
+                range_rad: [0.0, 1.0],
+                frames: 2,
+            }],
+        };
+        let e = joint_errors(&h, &truths);
+        assert_eq!(e.len(), 1);
+        assert!((e[0].position_m - 0.1).abs() < 1e-12);
+        assert!((e[0].axis_deg - 90.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn metrics_without_data_are_null_not_nan() {
+        let m = spec_metrics(&[], 2, 6);
+        let json = serde_json::to_string(&m).unwrap();
+        assert!(!json.contains("NaN"), "{json}");
+        assert_eq!(m.link_count_accuracy, None);
+        assert_eq!(m.ece, None);
+        assert_eq!(m.frames_to_confident_median, None);
+        assert_eq!(m.confusion.len(), 5);
+    }
+
+    #[test]
+    fn spec_metrics_on_hand_made_outcomes() {
+        let outcome = |n: u32, belief_n: u32, p_true: Vec<f64>, observable: bool| {
+            let mut b = Belief::uniform(0, 2, 4);
+            for (i, p) in b.posterior.iter_mut().enumerate() {
+                *p = if 2 + i as u32 == belief_n { 0.8 } else { 0.1 };
+            }
+            b.hypotheses[(belief_n - 2) as usize].links = vec![
+                crate::estimation::LinkEstimate {
+                    length_m: 0.5,
+                    sigma_m: 0.1,
+                };
+                belief_n as usize
+            ];
+            SequenceOutcome {
+                id: 0,
+                true_count: n,
+                true_lengths: vec![0.4; n as usize],
+                fully_observable: observable,
+                p_true,
+                belief: b,
+                joint_errors: Vec::new(),
+            }
+        };
+        let o = vec![
+            outcome(3, 3, vec![0.5, 0.96], true),
+            outcome(3, 4, vec![0.1, 0.2], false),
+        ];
+        let m = spec_metrics(&o, 2, 4);
+        assert_eq!(m.link_count_accuracy, Some(0.5));
+        assert_eq!(m.observable_accuracy, Some(1.0));
+        assert_eq!(m.observable_fraction, Some(0.5));
+        assert_eq!(m.accuracy_gap_to_observable, Some(0.0));
+        // Total length errors: |1.5 − 1.2| = 0.3 and |2.0 − 1.2| = 0.8.
+        assert!((m.total_length_error_median_m.unwrap() - 0.55).abs() < 1e-12);
+        // Link errors only on the right-count sequence: three links of 0.1.
+        assert_eq!(m.link_length_links, 3);
+        assert!((m.link_length_error_median_m.unwrap() - 0.1).abs() < 1e-12);
+        // Frames to confident: 2 and never → median +∞ → null; half got there.
+        assert_eq!(m.frames_to_confident_median, None);
+        assert_eq!(m.confident_fraction, Some(0.5));
+        assert_eq!(m.confusion[1], vec![0, 1, 1]);
     }
 }
