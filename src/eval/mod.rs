@@ -564,25 +564,36 @@ pub fn evaluate(
             "the corpus manifest's configuration differs from the one evaluated with"
         );
     }
-    let records = read_sequences(&opts.corpus, opts.limit)?;
-    if records.is_empty() {
+    // One shard in memory at a time; sequences within it run in parallel.
+    let done = std::sync::atomic::AtomicU64::new(0);
+    let mut per_seq: Vec<Vec<SequenceOutcome>> = Vec::new();
+    for path in shard_paths(&opts.corpus)? {
+        let left = opts.limit.map_or(usize::MAX, |l| l.saturating_sub(per_seq.len()));
+        if left == 0 {
+            break;
+        }
+        let mut records = read_shard(&path)?.sequences;
+        records.truncate(left);
+        // Collect every result before failing, so the error named is the first in
+        // sequence order whatever the thread timing.
+        let results: Vec<Result<Vec<SequenceOutcome>>> = records
+            .par_iter()
+            .map_init(
+                || Replayer::new(cfg),
+                |rp, rec| {
+                    let r = evaluate_sequence(cfg, rp, rec, specs);
+                    progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
+                    r
+                },
+            )
+            .collect();
+        for r in results {
+            per_seq.push(r?);
+        }
+    }
+    if per_seq.is_empty() {
         return Err(corpus_err("holds no sequences".into()));
     }
-    let done = std::sync::atomic::AtomicU64::new(0);
-    // Collect every result before failing, so the error named is the first in sequence
-    // order whatever the thread timing.
-    let results: Vec<Result<Vec<SequenceOutcome>>> = records
-        .par_iter()
-        .map_init(
-            || Replayer::new(cfg),
-            |rp, rec| {
-                let r = evaluate_sequence(cfg, rp, rec, specs);
-                progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
-                r
-            },
-        )
-        .collect();
-    let per_seq: Vec<Vec<SequenceOutcome>> = results.into_iter().collect::<Result<_>>()?;
     let (min, max) = (cfg.chain.link_count[0] as u32, cfg.chain.link_count[1] as u32);
     let mut outcomes = BTreeMap::new();
     let mut estimators = BTreeMap::new();
@@ -591,11 +602,11 @@ pub fn evaluate(
         estimators.insert(s.name.clone(), spec_metrics(&o, min, max));
         outcomes.insert(s.name.clone(), o);
     }
-    tracing::info!(sequences = records.len(), specs = specs.len(), "evaluation finished");
+    tracing::info!(sequences = per_seq.len(), specs = specs.len(), "evaluation finished");
     Ok(EvalReport {
         corpus: CorpusInfo {
             dir: opts.corpus.clone(),
-            sequences: records.len(),
+            sequences: per_seq.len(),
             seed: manifest.seed,
             motion: manifest.motion,
             frames: manifest.frames,
