@@ -34,7 +34,9 @@ pub struct Config {
     pub segmentation: SegmentationConfig,
     /// Perception's arm tracking.
     pub tracking: TrackingConfig,
-    /// The geometric chain estimator.
+    /// The geometric chain estimator. Estimation settings do not shape a corpus, so they
+    /// are left out of what a corpus manifest records (and a manifest without them reads).
+    #[serde(default, skip_serializing)]
     pub geometric: GeometricConfig,
 }
 
@@ -46,6 +48,8 @@ pub struct GeometricConfig {
     pub max_points: usize,
     /// Neighbours per point in the surface graph.
     pub neighbours: usize,
+    /// Longest edge of the surface graph, metres.
+    pub max_edge_m: f64,
     /// Points within this height above the support plane seed the walk from the base, metres.
     pub base_band_m: f64,
     /// Arc-length bin of the centre curve, metres.
@@ -62,13 +66,17 @@ pub struct GeometricConfig {
     pub link_margin_m: f64,
     /// Closest two joints (or a joint and the base or tip) may be along the chain, metres.
     pub min_joint_spacing_m: f64,
-    /// Chance per visible frame that the centre curve shows a corner where there is no joint.
-    pub false_corner_rate: f64,
+    /// Beta prior (a, b) over how often a stretch of link with no joint shows a corner
+    /// anyway (noise, occlusion edges): b > a says rarely.
+    pub false_corner_prior: [f64; 2],
     /// Beta prior (a, b) over how often a real joint shows a corner: a > b says joints
     /// mostly show, which is what lets "no corner here" count against a joint.
     pub joint_corner_prior: [f64; 2],
     /// Exponent on each frame's evidence: consecutive frames are far from independent.
     pub evidence_weight: f64,
+    /// Divides the log-likelihoods handed to the belief: calibrated on a held-out corpus so
+    /// that stated confidence matches accuracy (see README, "Results").
+    pub temperature: f64,
     /// Arc distance within which a frame's corner is matched to a joint, metres.
     pub match_tolerance_m: f64,
 }
@@ -316,6 +324,12 @@ pub struct CorpusConfig {
     pub shard_size: usize,
 }
 
+impl Default for GeometricConfig {
+    fn default() -> Self {
+        Config::default().geometric
+    }
+}
+
 impl Default for Config {
     fn default() -> Self {
         // The embedded file is validated by a unit test; failing here is a build defect.
@@ -545,6 +559,7 @@ impl Config {
         let g = &self.geometric;
         for (k, v) in [
             ("base_band_m", g.base_band_m),
+            ("max_edge_m", g.max_edge_m),
             ("bin_m", g.bin_m),
             ("window_m", g.window_m),
             ("min_corner_deg", g.min_corner_deg),
@@ -553,6 +568,7 @@ impl Config {
             ("min_joint_spacing_m", g.min_joint_spacing_m),
             ("evidence_weight", g.evidence_weight),
             ("match_tolerance_m", g.match_tolerance_m),
+            ("temperature", g.temperature),
         ] {
             check(v.is_finite() && v > 0.0, || format!("geometric.{k} = {v}: must be > 0"))?;
         }
@@ -562,10 +578,10 @@ impl Config {
                 g.joint_corner_prior
             )
         })?;
-        check(g.false_corner_rate > 0.0 && g.false_corner_rate < 1.0, || {
+        check(g.false_corner_prior.iter().all(|v| v.is_finite() && *v >= 1.0), || {
             format!(
-                "geometric.false_corner_rate = {}: must be in (0, 1)",
-                g.false_corner_rate
+                "geometric.false_corner_prior = {:?}: both must be >= 1",
+                g.false_corner_prior
             )
         })?;
         check(g.max_points >= 16 && g.neighbours >= 2 && g.min_bin_points >= 1, || {

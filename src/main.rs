@@ -41,7 +41,7 @@ enum Command {
         #[arg(long)]
         corpus: PathBuf,
         /// Estimators to evaluate, comma-separated; `a+b` fuses several.
-        #[arg(long, value_delimiter = ',', default_value = morph::eval::SKELETON_SPAN)]
+        #[arg(long, value_delimiter = ',', default_value = "geometric,skeleton-span")]
         estimators: Vec<String>,
         /// Directory of trained models for learned estimators.
         #[arg(long)]

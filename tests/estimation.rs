@@ -109,10 +109,12 @@ fn posterior_is_uniform_without_evidence_and_concentrates_with_it() {
         joints: None,
     };
     let setup = SequenceSetup::draw(&cfg, 5, Some(&template), MotionKind::Paper).unwrap();
-    let beliefs = watch(&cfg, setup, 5, 60);
+    let beliefs = watch(&cfg, setup, 5, 100);
     let early = beliefs[0].probability(2);
     let late = beliefs.last().unwrap().probability(2);
-    assert!(late > 0.95 && late > early, "p(2) {early} -> {late}");
+    // The calibrated (tempered) posterior sharpens slowly; it must still move well away
+    // from uniform toward the truth.
+    assert!(late > 0.8 && late > early + 0.3, "p(2) {early} -> {late}");
 }
 
 #[test]

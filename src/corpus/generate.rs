@@ -197,7 +197,9 @@ fn prepare(dir: &Path, manifest: &Manifest) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let path = dir.join(MANIFEST_FILE);
     if path.exists() {
-        let existing = Manifest::read(dir)?;
+        let mut existing = Manifest::read(dir)?;
+        // Estimation settings are not recorded; they cannot make a corpus differ.
+        existing.config.geometric = manifest.config.geometric.clone();
         if &existing != manifest {
             let mut diffs = Vec::new();
             if existing.seed != manifest.seed {

@@ -9,9 +9,9 @@
 //!
 //! Across frames, a joint is a place on the arc where corners recur. The number of links
 //! is chosen by Bayesian model selection over joint placements: each arc cell carries the
-//! likelihood ratio of its corner record under "a joint here" (a Beta-Binomial: its bend
-//! may be visible in any fraction of frames) against "no joint" (corners at the false-corner
-//! rate), and the marginal likelihood of `n - 1` joints sums over every placement that
+//! likelihood ratio of its corner record under "a joint here" against "no joint here",
+//! both Beta-Binomials (a joint shows a corner in most frames it is seen in, a stretch of
+//! straight link in few, and neither rate is known), and the marginal likelihood of `n - 1` joints sums over every placement that
 //! keeps joints `min_joint_spacing_m` apart, under a uniform prior over placements. With
 //! no evidence every ratio is 1 and the posterior stays uniform.
 
@@ -134,7 +134,6 @@ impl GeometricEstimator {
     /// is below half a stronger cell's within `min_joint_spacing_m` is spill-over
     /// from that joint and may not host one of its own.
     fn cell_log_ratios(&self) -> Vec<f64> {
-        let f = self.cfg.false_corner_rate;
         let w = self.cfg.evidence_weight;
         let rate: Vec<f64> = self
             .cells
@@ -158,7 +157,8 @@ impl GeometricEstimator {
                 // Beta(a, b) over the joint's corner rate, against the false-corner rate.
                 let [pa, pb] = self.cfg.joint_corner_prior;
                 let joint = ln_beta(c + pa, v - c + pb) - ln_beta(pa, pb);
-                let none = c * f.ln() + (v - c) * (1.0 - f).ln();
+                let [fa, fb] = self.cfg.false_corner_prior;
+                let none = ln_beta(c + fa, v - c + fb) - ln_beta(fa, fb);
                 if spill { (joint - none).min(0.0) } else { joint - none }
             })
             .collect()
@@ -410,7 +410,7 @@ impl Estimator for GeometricEstimator {
                 if self.cells.visible.iter().all(|&v| v == 0) {
                     0.0
                 } else {
-                    evidence.get(joints).copied().unwrap_or(f64::NEG_INFINITY)
+                    evidence.get(joints).copied().unwrap_or(f64::NEG_INFINITY) / self.cfg.temperature
                 }
             })
             .collect();
@@ -654,12 +654,15 @@ fn fit_frame(cfg: &GeometricConfig, index: u32, points: &[P], support: Plane) ->
 fn geodesic_from_base(cfg: &GeometricConfig, pts: &[P], height: &dyn Fn(&P) -> f64) -> Option<Vec<f64>> {
     let tree: ImmutableKdTree<f32, 3> = ImmutableKdTree::new_from_slice(pts).ok()?;
     let k = NonZero::new(cfg.neighbours + 1)?;
+    // Short edges only: links folded back alongside each other must not short-cut the walk.
+    let max_edge2 = (cfg.max_edge_m * cfg.max_edge_m) as f32;
     let neighbours: Vec<Vec<(u32, f64)>> = pts
         .iter()
         .enumerate()
         .map(|(i, p)| {
             tree.query(p)
                 .nearest_n::<SquaredEuclidean<f32>>(k)
+                .within(max_edge2)
                 .execute()
                 .into_iter()
                 .filter(|n| n.item as usize != i)
@@ -679,7 +682,7 @@ fn geodesic_from_base(cfg: &GeometricConfig, pts: &[P], height: &dyn Fn(&P) -> f
     if heap.is_empty() {
         return None;
     }
-    for _ in 0..8 {
+    for _ in 0..32 {
         while let Some(Entry(d, i)) = heap.pop() {
             if d > dist[i as usize] {
                 continue;

@@ -26,6 +26,7 @@ use crate::belief::Belief;
 use crate::config::{Config, MotionKind};
 use crate::corpus::{Manifest, SequenceRecord, read_shard, shard_paths};
 use crate::error::{Error, Result};
+use crate::estimation::geometric::GeometricEstimator;
 use crate::estimation::{ArmFrame, Estimator, P, Plane};
 use crate::perception::Skeletoniser;
 use crate::sim::{Renderer, SequenceSim};
@@ -184,7 +185,10 @@ pub struct EstimatorSpec {
 }
 
 /// The estimators `eval` knows, by name. A name may fuse several with `+` (weights 1).
-pub const KNOWN_ESTIMATORS: &[&str] = &[SKELETON_SPAN];
+pub const KNOWN_ESTIMATORS: &[&str] = &[GEOMETRIC, SKELETON_SPAN];
+
+/// Name of the training-free geometric estimator.
+pub const GEOMETRIC: &str = "geometric";
 
 /// Builds specs for `names` (each `a` or `a+b+…`). `models_dir` is where learned
 /// estimators will find their weights; the reference estimator needs none.
@@ -195,6 +199,10 @@ pub fn estimator_specs(names: &[String], models_dir: Option<&Path>, cfg: &Config
         let mut parts: Vec<(f64, EstimatorFactory)> = Vec::new();
         for part in name.split('+').map(str::trim) {
             let factory: EstimatorFactory = match part {
+                GEOMETRIC => {
+                    let (g, counts) = (cfg.geometric.clone(), cfg.chain.link_count);
+                    Box::new(move || Box::new(GeometricEstimator::new(g.clone(), counts)) as Box<dyn Estimator>)
+                }
                 SKELETON_SPAN => {
                     let cfg = cfg.clone();
                     Box::new(move || Box::new(SkeletonSpan::new(&cfg)) as Box<dyn Estimator>)
@@ -557,7 +565,9 @@ pub fn evaluate(
             return Err(Error::Config(format!("estimator spec {:?} has no parts", s.name)));
         }
     }
-    let manifest = Manifest::read(&opts.corpus)?;
+    let mut manifest = Manifest::read(&opts.corpus)?;
+    // Estimation settings are not recorded in a manifest and may differ freely.
+    manifest.config.geometric = cfg.geometric.clone();
     if manifest.config != *cfg {
         tracing::warn!(
             corpus = %opts.corpus.display(),
