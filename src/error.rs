@@ -65,6 +65,20 @@ pub enum Error {
     #[error("baseline: {0}")]
     Baseline(String),
 
+    /// A learned-model file or checkpoint is unusable: wrong magic, version or architecture,
+    /// truncated, or inconsistent; the reason names which.
+    #[error("model file {path}: {reason}")]
+    Model {
+        /// The model file.
+        path: PathBuf,
+        /// What was wrong with it.
+        reason: String,
+    },
+
+    /// Training could not start or continue (empty corpus, bad options, diverged loss).
+    #[error("training: {0}")]
+    Training(String),
+
     /// An I/O operation on a named file failed.
     #[error("{path}: {source}")]
     Io {

@@ -35,6 +35,43 @@ enum Command {
     /// Simulated scenes written in real sensor formats.
     #[command(subcommand)]
     Sim(SimCommand),
+    /// Train a learned estimator (the paper's LSTM models) on a corpus directory.
+    #[cfg(feature = "learned")]
+    Train {
+        /// Which model.
+        #[arg(long, value_enum)]
+        model: morph::estimation::learned::ModelKind,
+        /// Corpus directory.
+        #[arg(long)]
+        corpus: PathBuf,
+        /// Model file to write (.morphnn); the checkpoint is OUT.ckpt.
+        #[arg(long)]
+        out: PathBuf,
+        /// Epochs over the training split.
+        #[arg(long, default_value_t = 1)]
+        epochs: u64,
+        /// Steps (overrides --epochs).
+        #[arg(long)]
+        steps: Option<u64>,
+        /// Sequences per batch.
+        #[arg(long, default_value_t = 64)]
+        batch: usize,
+        /// Seed of the initial weights and batch order.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Adam learning rate.
+        #[arg(long, default_value_t = 1e-3)]
+        lr: f64,
+        /// Steps between checkpoints.
+        #[arg(long, default_value_t = 50)]
+        checkpoint_every: u64,
+        /// Continue from OUT.ckpt.
+        #[arg(long)]
+        resume: bool,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
     /// Run perception over a recording or a live Zenoh key and report each tracked arm.
     Observe {
         /// A .pcd, .ply, .cdr (PointCloud2) or .mcap (ROS 2 bag) file, a directory of clouds,
@@ -137,6 +174,16 @@ enum CorpusCommand {
 
 #[derive(Subcommand)]
 enum BenchCommand {
+    /// One LSTM training step (3 × 140, batch 64 × 100 frames): burn's stock Lstm vs FusedLstm.
+    #[cfg(feature = "learned")]
+    Train {
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+        /// Steps timed per implementation.
+        #[arg(long, default_value_t = 5)]
+        steps: usize,
+    },
     /// Simulator speed and memory figures.
     Sim {
         /// Print one JSON object.
@@ -360,6 +407,83 @@ fn run(cli: Cli) -> Result<ExitCode> {
                         t.skeleton.len()
                     );
                 }
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        #[cfg(feature = "learned")]
+        Command::Train {
+            model,
+            corpus,
+            out,
+            epochs,
+            steps,
+            batch,
+            seed,
+            lr,
+            checkpoint_every,
+            resume,
+            json,
+        } => {
+            use morph::estimation::learned::TrainOptions;
+            let mut opts = TrainOptions::new(model, corpus, out);
+            opts.epochs = epochs;
+            opts.steps = steps;
+            opts.batch = batch;
+            opts.seed = seed;
+            opts.lr = lr;
+            opts.checkpoint_every = checkpoint_every;
+            opts.resume = resume;
+            opts.command = std::env::args().collect::<Vec<_>>().join(" ");
+            let bar = progress_bar(0, "training");
+            if let Ok(style) = ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} (eta {eta})") {
+                bar.set_style(style.progress_chars("=> "));
+            }
+            let report = morph::estimation::learned::train(&opts, &|p| {
+                bar.set_length(p.total);
+                bar.set_position(p.step);
+                bar.set_message(format!("loss {:.4}", p.loss));
+            })?;
+            bar.finish_and_clear();
+            if json {
+                println!("{}", serde_json::to_string_pretty(&report)?);
+            } else {
+                let v = &report.validation;
+                println!(
+                    "{}: {} model, {} steps ({:.1} epochs) in {:.0} s; train loss {}, validation loss {:.4}, count accuracy {:.1}% (MAE {:.2} links), link length MAE {} , total length MAE {:.3} m over {} sequences",
+                    report.out.display(),
+                    report.model,
+                    report.steps,
+                    report.epochs,
+                    report.wall_s,
+                    report.train_loss.map_or("-".into(), |l| format!("{l:.4}")),
+                    v.loss,
+                    100.0 * v.count_accuracy,
+                    v.count_mae,
+                    v.link_mae_m.map_or("-".into(), |m| format!("{m:.3} m")),
+                    v.total_length_mae_m,
+                    v.sequences
+                );
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        #[cfg(feature = "learned")]
+        Command::Bench(BenchCommand::Train { json, steps }) => {
+            let bench = morph::estimation::learned::bench::run(Default::default(), steps.max(1), &|which, i| {
+                if !json {
+                    eprintln!("{which} step {i}");
+                }
+            });
+            if json {
+                println!("{}", serde_json::to_string_pretty(&bench)?);
+            } else {
+                println!(
+                    "LSTM 3 × 140, batch 64 × 100 frames, input 96, one training step (median of {}): burn nn::Lstm {:.3} s, FusedLstm {:.3} s, {:.1}× faster",
+                    bench.steps, bench.stock_s, bench.fused_s, bench.speedup
+                );
+                println!(
+                    "streaming inference + belief, one frame: holistic {:.0} µs, pipeline {:.0} µs",
+                    bench.infer_holistic_us, bench.infer_pipeline_us
+                );
             }
             Ok(ExitCode::SUCCESS)
         }

@@ -5,6 +5,8 @@
 //! per link count and, per count, the chain it believes in. The belief ([`crate::belief`])
 //! fuses estimates into a posterior.
 
+pub mod learned;
+
 use serde::{Deserialize, Serialize};
 
 /// A point in the camera's optical frame, metres.

@@ -1,0 +1,280 @@
+//! Streaming inference: the trained networks stepped one frame at a time in plain f32
+//! arithmetic on the extracted weights (no burn, no autodiff), and the [`Estimator`] on top.
+
+use std::path::Path;
+
+use super::features::{INPUT_WIDTH, frame_features};
+use super::format::ModelFile;
+use super::{Arch, Calibration, ModelKind, NetShape};
+use crate::error::Result;
+use crate::estimation::{ArmFrame, Estimate, Estimator, Hypothesis, LinkEstimate};
+
+/// One fused LSTM layer's weights, row-major as in [`super::net`].
+#[derive(Debug, Clone)]
+struct Layer {
+    w_ih: Vec<f32>,
+    w_hh: Vec<f32>,
+    b: Vec<f32>,
+    input: usize,
+}
+
+/// One network ready to be stepped frame by frame.
+#[derive(Debug, Clone)]
+pub struct StreamNet {
+    shape: NetShape,
+    layers: Vec<Layer>,
+    w_out: Vec<f32>,
+    b_out: Vec<f32>,
+}
+
+/// The recurrent state of one [`StreamNet`].
+#[derive(Debug, Clone)]
+pub struct StreamState {
+    h: Vec<Vec<f32>>,
+    c: Vec<Vec<f32>>,
+    gates: Vec<f32>,
+}
+
+/// `acc += x · w` for row-major `w [x.len() × acc.len()]`, skipping zero inputs (padding).
+#[inline]
+fn axpy_rows(acc: &mut [f32], x: &[f32], w: &[f32]) {
+    let n = acc.len();
+    for (k, &xv) in x.iter().enumerate() {
+        if xv != 0.0 {
+            let row = &w[k * n..(k + 1) * n];
+            for (a, r) in acc.iter_mut().zip(row) {
+                *a += xv * r;
+            }
+        }
+    }
+}
+
+#[inline]
+fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+impl StreamNet {
+    /// Splits `flat` (exactly `shape.param_count()` values) into layers.
+    pub fn from_flat(shape: NetShape, flat: &[f32]) -> Self {
+        let g = 4 * shape.hidden;
+        let mut at = 0;
+        let mut take = |n: usize| {
+            let v = flat[at..at + n].to_vec();
+            at += n;
+            v
+        };
+        let layers = (0..shape.layers)
+            .map(|l| {
+                let input = if l == 0 { shape.input } else { shape.hidden };
+                Layer {
+                    w_ih: take(input * g),
+                    w_hh: take(shape.hidden * g),
+                    b: take(g),
+                    input,
+                }
+            })
+            .collect();
+        let w_out = take(shape.hidden * shape.outputs);
+        let b_out = take(shape.outputs);
+        StreamNet {
+            shape,
+            layers,
+            w_out,
+            b_out,
+        }
+    }
+
+    /// A zero state.
+    pub fn state(&self) -> StreamState {
+        StreamState {
+            h: vec![vec![0.0; self.shape.hidden]; self.shape.layers],
+            c: vec![vec![0.0; self.shape.hidden]; self.shape.layers],
+            gates: vec![0.0; 4 * self.shape.hidden],
+        }
+    }
+
+    /// The head's output at a zero state.
+    pub fn initial_output(&self) -> Vec<f32> {
+        self.b_out.clone()
+    }
+
+    /// Folds one frame's features `x` into `state` and writes the head's output to `out`.
+    pub fn step(&self, state: &mut StreamState, x: &[f32], out: &mut [f32]) {
+        let hd = self.shape.hidden;
+        for (l, layer) in self.layers.iter().enumerate() {
+            let (below, rest) = state.h.split_at_mut(l);
+            let input: &[f32] = if l == 0 { &x[..layer.input] } else { &below[l - 1] };
+            let g = &mut state.gates;
+            g.copy_from_slice(&layer.b);
+            axpy_rows(g, input, &layer.w_ih);
+            let h = &mut rest[0];
+            axpy_rows(g, h, &layer.w_hh);
+            let c = &mut state.c[l];
+            for j in 0..hd {
+                let i = sigmoid(g[j]);
+                let f = sigmoid(g[hd + j]);
+                let gg = g[2 * hd + j].tanh();
+                let o = sigmoid(g[3 * hd + j]);
+                c[j] = f * c[j] + i * gg;
+                h[j] = o * c[j].tanh();
+            }
+        }
+        out.copy_from_slice(&self.b_out);
+        let top = &state.h[self.shape.layers - 1];
+        let o = self.shape.outputs;
+        for (k, &hv) in top.iter().enumerate() {
+            let r = hv.max(0.0);
+            if r != 0.0 {
+                for (a, w) in out.iter_mut().zip(&self.w_out[k * o..(k + 1) * o]) {
+                    *a += r * w;
+                }
+            }
+        }
+    }
+}
+
+/// A learned model as a streaming [`Estimator`] ("holistic" or "pipeline").
+#[derive(Debug, Clone)]
+pub struct LearnedEstimator {
+    arch: Arch,
+    calibration: Calibration,
+    nets: Vec<StreamNet>,
+    states: Vec<StreamState>,
+    outputs: Vec<Vec<f32>>,
+    features: Vec<f32>,
+    frames: u32,
+}
+
+impl LearnedEstimator {
+    /// Loads a `.morphnn` model file.
+    pub fn load(path: &Path) -> Result<Self> {
+        Ok(Self::from_file(&ModelFile::read(path)?))
+    }
+
+    /// An estimator over a decoded model file.
+    pub fn from_file(file: &ModelFile) -> Self {
+        Self::new(file.header.arch.clone(), file.header.calibration.clone(), &file.weights)
+    }
+
+    /// An estimator over flat weights of `arch` (as the file format checks, the length must match).
+    pub fn new(arch: Arch, calibration: Calibration, weights: &[f32]) -> Self {
+        let mut at = 0;
+        let nets: Vec<StreamNet> = arch
+            .nets()
+            .into_iter()
+            .map(|s| {
+                let n = s.param_count();
+                let net = StreamNet::from_flat(s, &weights[at..at + n]);
+                at += n;
+                net
+            })
+            .collect();
+        let states = nets.iter().map(StreamNet::state).collect();
+        let outputs = nets.iter().map(StreamNet::initial_output).collect();
+        LearnedEstimator {
+            features: vec![0.0; arch.input.max(INPUT_WIDTH)],
+            arch,
+            calibration,
+            nets,
+            states,
+            outputs,
+            frames: 0,
+        }
+    }
+
+    /// The architecture.
+    pub fn arch(&self) -> &Arch {
+        &self.arch
+    }
+
+    /// Every network's head output after the last frame (holistic `[n, l..]`; pipeline
+    /// classifier logits, then each regressor's lengths).
+    pub fn outputs(&self) -> &[Vec<f32>] {
+        &self.outputs
+    }
+
+    /// Steps every network on a ready-made feature vector (`arch.input` values).
+    pub fn observe_features(&mut self, x: &[f32]) {
+        for ((net, state), out) in self.nets.iter().zip(&mut self.states).zip(&mut self.outputs) {
+            net.step(state, x, out);
+        }
+        self.frames = self.frames.saturating_add(1);
+    }
+
+    fn sigma(&self, ci: usize, link: usize) -> f64 {
+        self.calibration
+            .link_sigma_m
+            .get(ci)
+            .and_then(|l| l.get(link))
+            .copied()
+            .unwrap_or(0.1)
+    }
+
+    fn hypothesis(&self, ci: usize, lengths: &[f32]) -> Hypothesis {
+        let c = self.arch.min_links as usize + ci;
+        Hypothesis {
+            link_count: c as u32,
+            links: (0..c)
+                .map(|j| LinkEstimate {
+                    length_m: f64::from(lengths.get(j).copied().unwrap_or(0.0).max(0.0)),
+                    sigma_m: self.sigma(ci, j),
+                })
+                .collect(),
+            joints: Vec::new(),
+        }
+    }
+}
+
+impl Estimator for LearnedEstimator {
+    fn name(&self) -> &str {
+        self.arch.kind.name()
+    }
+
+    fn observe(&mut self, frame: &ArmFrame<'_>) {
+        let mut x = std::mem::take(&mut self.features);
+        frame_features(frame.skeleton, self.arch.features, &mut x[..self.arch.input]);
+        self.observe_features(&x[..self.arch.input]);
+        self.features = x;
+    }
+
+    fn estimate(&self) -> Estimate {
+        let counts = self.arch.counts();
+        let (log_likelihood, hypotheses) = match self.arch.kind {
+            ModelKind::Holistic => {
+                let y = &self.outputs[0];
+                let s = self.calibration.count_sigma.max(1e-3);
+                let ll = (0..counts)
+                    .map(|ci| {
+                        let z = (f64::from(y[0]) - (self.arch.min_links as usize + ci) as f64) / s;
+                        -0.5 * z * z
+                    })
+                    .collect();
+                let hyps = (0..counts).map(|ci| self.hypothesis(ci, &y[1..])).collect();
+                (ll, hyps)
+            }
+            ModelKind::Pipeline => {
+                let y = &self.outputs[0];
+                let mx = y.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+                let lse = f64::from(mx) + y.iter().map(|v| f64::from(v - mx).exp()).sum::<f64>().ln();
+                let ll = y.iter().map(|v| f64::from(*v) - lse).collect();
+                let hyps = (0..counts).map(|ci| self.hypothesis(ci, &self.outputs[1 + ci])).collect();
+                (ll, hyps)
+            }
+        };
+        Estimate {
+            min_links: self.arch.min_links,
+            log_likelihood: if self.frames == 0 { vec![0.0; counts] } else { log_likelihood },
+            hypotheses,
+            frames: self.frames,
+        }
+    }
+
+    fn reset(&mut self) {
+        for ((net, state), out) in self.nets.iter().zip(&mut self.states).zip(&mut self.outputs) {
+            *state = net.state();
+            *out = net.initial_output();
+        }
+        self.frames = 0;
+    }
+}
