@@ -70,7 +70,11 @@ fn a_small_pipeline_beats_chance_by_a_wide_margin() {
     eprintln!("{}", serde_json::to_string(&r).unwrap());
     assert!(r.validation.sequences >= 50, "{}", r.validation.sequences);
     // Chance over 5 counts is 20%.
-    assert!(r.validation.count_accuracy >= 0.4, "count accuracy {}", r.validation.count_accuracy);
+    assert!(
+        r.validation.count_accuracy >= 0.4,
+        "count accuracy {}",
+        r.validation.count_accuracy
+    );
     assert!(r.validation.link_mae_m.unwrap() < 0.2, "{:?}", r.validation.link_mae_m);
 }
 
@@ -107,7 +111,11 @@ fn resume_continues_from_the_saved_step_bitwise() {
     })
     .unwrap();
     assert_eq!(r.resumed_from, Some(5));
-    assert_eq!(*first.lock().unwrap(), Some(6), "the first step run after resuming is step 6");
+    assert_eq!(
+        *first.lock().unwrap(),
+        Some(6),
+        "the first step run after resuming is step 6"
+    );
     assert_eq!(
         ModelFile::read(&a).unwrap().weights,
         ModelFile::read(&b).unwrap().weights
@@ -146,7 +154,10 @@ fn model_files_round_trip_and_bad_files_are_rejected_by_name() {
     assert!(e.contains("truncated") && e.contains("cut.morphnn"), "{e}");
     let e = err(&write("short.morphnn", &bytes[..10]));
     assert!(e.contains("truncated"), "{e}");
-    let e = err(&write("garbage.morphnn", b"this is not a model file at all, just words"));
+    let e = err(&write(
+        "garbage.morphnn",
+        b"this is not a model file at all, just words",
+    ));
     assert!(e.contains("not a morph model file"), "{e}");
     let mut v2 = bytes.clone();
     v2[8] = 2;
@@ -159,8 +170,13 @@ fn model_files_round_trip_and_bad_files_are_rejected_by_name() {
     assert!(e.contains("checksum"), "{e}");
 
     // Another architecture: asked for a pipeline, or weights for other sizes.
-    let e = ModelFile::read_expecting(&out, &tiny(ModelKind::Pipeline)).unwrap_err().to_string();
-    assert!(e.contains("architecture mismatch: model kind is holistic, expected pipeline"), "{e}");
+    let e = ModelFile::read_expecting(&out, &tiny(ModelKind::Pipeline))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("architecture mismatch: model kind is holistic, expected pipeline"),
+        "{e}"
+    );
     let mut bigger = tiny(ModelKind::Holistic);
     bigger.hidden = 32;
     let e = ModelFile::read_expecting(&out, &bigger).unwrap_err().to_string();
@@ -180,7 +196,13 @@ fn streaming_step_equals_the_batched_training_forward() {
         let mut rng = morph::rng::stream(2, 0);
         let frames = 15;
         let x: Vec<f32> = (0..frames * INPUT_WIDTH)
-            .map(|i| if i % INPUT_WIDTH < 45 { rng.uniform(-1.5, 1.5) as f32 } else { 0.0 })
+            .map(|i| {
+                if i % INPUT_WIDTH < 45 {
+                    rng.uniform(-1.5, 1.5) as f32
+                } else {
+                    0.0
+                }
+            })
             .collect();
         let s = Sample {
             id: 0,
@@ -206,7 +228,10 @@ fn streaming_step_equals_the_batched_training_forward() {
                 let o = out.len();
                 for (j, v) in out.iter().enumerate() {
                     let b = batched[k][f * o + j];
-                    assert!((v - b).abs() < 1e-4, "{kind:?} net {k} frame {f} output {j}: {v} vs {b}");
+                    assert!(
+                        (v - b).abs() < 1e-4,
+                        "{kind:?} net {k} frame {f} output {j}: {v} vs {b}"
+                    );
                 }
             }
         }

@@ -76,7 +76,11 @@ pub fn infer_frame_us(kind: super::ModelKind, frames: usize) -> f64 {
     let skeleton: Vec<crate::estimation::P> = (0..14)
         .map(|_| {
             use crate::rng::Draw;
-            [rng.uniform(-0.5, 0.5) as f32, rng.uniform(-0.5, 0.5) as f32, rng.uniform(1.0, 2.0) as f32]
+            [
+                rng.uniform(-0.5, 0.5) as f32,
+                rng.uniform(-0.5, 0.5) as f32,
+                rng.uniform(1.0, 2.0) as f32,
+            ]
         })
         .collect();
     let mut times = Vec::with_capacity(frames);
@@ -140,7 +144,11 @@ pub fn run(shape: BenchShape, steps: usize, progress: &dyn Fn(&str, usize)) -> T
         Distribution::Uniform(-1.0, 1.0),
         &device,
     );
-    let y = Tensor::<Ad, 3>::random([shape.batch, shape.frames, outputs], Distribution::Uniform(0.0, 1.0), &device);
+    let y = Tensor::<Ad, 3>::random(
+        [shape.batch, shape.frames, outputs],
+        Distribution::Uniform(0.0, 1.0),
+        &device,
+    );
 
     let mut model = StockNet::<Ad>::new(shape.input, shape.hidden, shape.layers, outputs, &device);
     let mut optim = AdamConfig::new().init();

@@ -156,16 +156,24 @@ impl ModelFile {
     pub fn decode(bytes: &[u8]) -> std::result::Result<Self, String> {
         if bytes.len() < 16 {
             if MAGIC.starts_with(&bytes[..bytes.len().min(8)]) && !bytes.is_empty() {
-                return Err(format!("truncated: {} bytes, shorter than the 16-byte preamble", bytes.len()));
+                return Err(format!(
+                    "truncated: {} bytes, shorter than the 16-byte preamble",
+                    bytes.len()
+                ));
             }
-            return Err(format!("not a morph model file ({} bytes, no MORPHNN magic)", bytes.len()));
+            return Err(format!(
+                "not a morph model file ({} bytes, no MORPHNN magic)",
+                bytes.len()
+            ));
         }
         if &bytes[..8] != MAGIC {
             return Err("not a morph model file (bad magic, expected MORPHNN)".into());
         }
         let version = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]);
         if version != FORMAT_VERSION {
-            return Err(format!("format version {version}, this build reads version {FORMAT_VERSION}"));
+            return Err(format!(
+                "format version {version}, this build reads version {FORMAT_VERSION}"
+            ));
         }
         let hlen = u32::from_le_bytes([bytes[12], bytes[13], bytes[14], bytes[15]]) as usize;
         if hlen > MAX_HEADER {
@@ -203,7 +211,10 @@ impl ModelFile {
             ));
         }
         if body.len() > payload + 8 {
-            return Err(format!("{} trailing bytes after the checksum", body.len() - payload - 8));
+            return Err(format!(
+                "{} trailing bytes after the checksum",
+                body.len() - payload - 8
+            ));
         }
         let end = bytes.len() - 8;
         let stored = u64::from_le_bytes(bytes[end..].try_into().map_err(|_| "checksum unreadable".to_string())?);

@@ -258,13 +258,19 @@ impl Estimator for LearnedEstimator {
                 let mx = y.iter().copied().fold(f32::NEG_INFINITY, f32::max);
                 let lse = f64::from(mx) + y.iter().map(|v| f64::from(v - mx).exp()).sum::<f64>().ln();
                 let ll = y.iter().map(|v| f64::from(*v) - lse).collect();
-                let hyps = (0..counts).map(|ci| self.hypothesis(ci, &self.outputs[1 + ci])).collect();
+                let hyps = (0..counts)
+                    .map(|ci| self.hypothesis(ci, &self.outputs[1 + ci]))
+                    .collect();
                 (ll, hyps)
             }
         };
         Estimate {
             min_links: self.arch.min_links,
-            log_likelihood: if self.frames == 0 { vec![0.0; counts] } else { log_likelihood },
+            log_likelihood: if self.frames == 0 {
+                vec![0.0; counts]
+            } else {
+                log_likelihood
+            },
             hypotheses,
             frames: self.frames,
         }

@@ -172,10 +172,16 @@ impl Arch {
             return Err(format!("hidden {} out of range 1..=4096", self.hidden));
         }
         if self.kind == ModelKind::Pipeline && (self.regressor_hidden == 0 || self.regressor_hidden > 4096) {
-            return Err(format!("regressor hidden {} out of range 1..=4096", self.regressor_hidden));
+            return Err(format!(
+                "regressor hidden {} out of range 1..=4096",
+                self.regressor_hidden
+            ));
         }
         if self.min_links < 1 || self.max_links < self.min_links || self.max_links > 64 {
-            return Err(format!("link count range {}..{} unusable", self.min_links, self.max_links));
+            return Err(format!(
+                "link count range {}..{} unusable",
+                self.min_links, self.max_links
+            ));
         }
         Ok(())
     }
@@ -196,7 +202,9 @@ impl Calibration {
     pub fn neutral(arch: &Arch) -> Self {
         Calibration {
             count_sigma: 1.0,
-            link_sigma_m: (arch.min_links..=arch.max_links).map(|c| vec![0.1; c as usize]).collect(),
+            link_sigma_m: (arch.min_links..=arch.max_links)
+                .map(|c| vec![0.1; c as usize])
+                .collect(),
         }
     }
 }

@@ -109,8 +109,11 @@ impl<B: Backend> FusedLstm<B> {
         for layer in &self.layers {
             let [_, _, d] = seq.dims();
             // All time steps' input projections in one matmul.
-            let xp = (seq.reshape([batch * steps, d]).matmul(layer.w_ih.clone()) + layer.b.clone())
-                .reshape([batch, steps, 4 * h_dim]);
+            let xp = (seq.reshape([batch * steps, d]).matmul(layer.w_ih.clone()) + layer.b.clone()).reshape([
+                batch,
+                steps,
+                4 * h_dim,
+            ]);
             let mut h = Tensor::<B, 2>::zeros([batch, h_dim], &device);
             let mut c = Tensor::<B, 2>::zeros([batch, h_dim], &device);
             let mut outs = Vec::with_capacity(steps);
@@ -152,8 +155,7 @@ fn grad_or_zeros<B: AutodiffBackend, const D: usize>(
     t: &Tensor<B, D>,
     grads: &B::Gradients,
 ) -> Tensor<B::InnerBackend, D> {
-    t.grad(grads)
-        .unwrap_or_else(|| Tensor::zeros(t.shape(), &t.device()))
+    t.grad(grads).unwrap_or_else(|| Tensor::zeros(t.shape(), &t.device()))
 }
 
 fn push_flat<B: Backend, const D: usize>(t: Tensor<B, D>, out: &mut Vec<f32>) {
@@ -193,7 +195,8 @@ pub fn fused_grads<B: AutodiffBackend>(
         let mut xp = Vec::with_capacity(steps);
         let mut outs = Vec::with_capacity(steps);
         for t in 0..steps {
-            let xp_t = Tensor::<B, 2>::from_inner(xp_all.clone().narrow(0, t, 1).reshape([batch, 4 * hd])).require_grad();
+            let xp_t =
+                Tensor::<B, 2>::from_inner(xp_all.clone().narrow(0, t, 1).reshape([batch, 4 * hd])).require_grad();
             let gates = xp_t.clone() + h.matmul(w_hh.clone()) + b.clone();
             let s = sigmoid(gates.clone());
             let i = s.clone().narrow(1, 0, hd);
@@ -224,7 +227,9 @@ pub fn fused_grads<B: AutodiffBackend>(
         .swap_dims(0, 1);
     let loss = loss_fn(y);
     let mut grads = Some(loss.backward());
-    let head = grads.as_ref().map(|g| (grad_or_zeros(&w_out, g), grad_or_zeros(&b_out, g)));
+    let head = grads
+        .as_ref()
+        .map(|g| (grad_or_zeros(&w_out, g), grad_or_zeros(&b_out, g)));
 
     let mut per_layer: Vec<[Tensor<B::InnerBackend, 2>; 3]> = Vec::with_capacity(runs.len());
     let mut upstream: Option<Tensor<B::InnerBackend, 3>> = None;
@@ -234,8 +239,7 @@ pub fn fused_grads<B: AutodiffBackend>(
             (None, Some(dh)) => (run.out.clone() * Tensor::<B, 3>::from_inner(dh)).sum().backward(),
             (None, None) => unreachable!("every layer below the top gets an upstream gradient"),
         };
-        let dg: Tensor<B::InnerBackend, 3> =
-            Tensor::stack(run.xp.iter().map(|t| grad_or_zeros(t, &g)).collect(), 0);
+        let dg: Tensor<B::InnerBackend, 3> = Tensor::stack(run.xp.iter().map(|t| grad_or_zeros(t, &g)).collect(), 0);
         let dg = dg.reshape([steps * batch, 4 * hd]);
         let dw_ih = run.input.clone().transpose().matmul(dg.clone());
         let d_in = run.input.dims()[1];

@@ -101,7 +101,10 @@ pub fn load_dataset(dir: &Path, arch: &Arch, val_percent: u32, max_frames: Optio
         }
     }
     if skipped > 0 {
-        tracing::warn!(skipped, "sequences outside the link-count range or without frames skipped");
+        tracing::warn!(
+            skipped,
+            "sequences outside the link-count range or without frames skipped"
+        );
     }
     if samples.is_empty() {
         return Err(Error::Corpus {
@@ -306,7 +309,11 @@ fn loss_of<B: burn::tensor::backend::Backend>(task: Task, out: Tensor<B, 3>, y: 
 }
 
 fn scalar<B: burn::tensor::backend::Backend>(t: Tensor<B, 1>) -> f64 {
-    t.into_data().to_vec::<f32>().ok().and_then(|v| v.first().copied()).map_or(f64::NAN, f64::from)
+    t.into_data()
+        .to_vec::<f32>()
+        .ok()
+        .and_then(|v| v.first().copied())
+        .map_or(f64::NAN, f64::from)
 }
 
 /// One forward + backward of one network on one batch (`x [B, T, in]`, targets `y [B, T, O]`
@@ -437,8 +444,16 @@ fn check_resumable(ck: &ModelHeader, arch: &Arch, info: &TrainingInfo) -> std::r
         ("batch", t.batch.to_string(), info.batch.to_string()),
         ("lr", t.lr.to_string(), info.lr.to_string()),
         ("corpus seed", t.corpus_seed.to_string(), info.corpus_seed.to_string()),
-        ("corpus sequences", t.corpus_sequences.to_string(), info.corpus_sequences.to_string()),
-        ("training sequences", t.train_sequences.to_string(), info.train_sequences.to_string()),
+        (
+            "corpus sequences",
+            t.corpus_sequences.to_string(),
+            info.corpus_sequences.to_string(),
+        ),
+        (
+            "training sequences",
+            t.train_sequences.to_string(),
+            info.train_sequences.to_string(),
+        ),
     ];
     for (what, have, want) in fields {
         if have != want {
@@ -523,7 +538,9 @@ pub fn train(opts: &TrainOptions, progress: &dyn Fn(Progress)) -> Result<TrainRe
             let (x, y) = batch_tensors::<Inner>(*task, arch, &samples, data.frames, shape.outputs, &device);
             let (loss, mut g) = grad_step(*shape, &weights[range.clone()], x, y, matches!(task, Task::Classifier));
             if !loss.is_finite() {
-                return Err(Error::Training(format!("loss became {loss} at step {step} (network {k})")));
+                return Err(Error::Training(format!(
+                    "loss became {loss} at step {step} (network {k})"
+                )));
             }
             clip(&mut g, 5.0);
             adam.update(step + 1, &mut weights, &g, range.clone());
@@ -597,7 +614,11 @@ pub fn batched_outputs(shape: NetShape, w: &[f32], samples: &[&Sample], frames: 
         let y = net.forward(x).into_data().to_vec::<f32>().unwrap_or_default();
         let per = frames * shape.outputs;
         for i in 0..b {
-            out.push(y.get(i * per..(i + 1) * per).map(<[f32]>::to_vec).unwrap_or_else(|| vec![0.0; per]));
+            out.push(
+                y.get(i * per..(i + 1) * per)
+                    .map(<[f32]>::to_vec)
+                    .unwrap_or_else(|| vec![0.0; per]),
+            );
         }
     }
     out
@@ -636,7 +657,11 @@ pub fn validate(arch: &Arch, weights: &[f32], data: &Dataset) -> Result<(Validat
                         n += 1;
                     }
                     _ => {
-                        sum += row.iter().zip(&y).map(|(a, b)| f64::from((a - b) * (a - b))).sum::<f64>();
+                        sum += row
+                            .iter()
+                            .zip(&y)
+                            .map(|(a, b)| f64::from((a - b) * (a - b)))
+                            .sum::<f64>();
                         n += o;
                     }
                 }
@@ -657,7 +682,9 @@ pub fn validate(arch: &Arch, weights: &[f32], data: &Dataset) -> Result<(Validat
     let mut link_abs = (0.0, 0usize);
     let mut total_abs = 0.0;
     let mut n_res = (0.0f64, 0usize);
-    let mut link_sq: Vec<Vec<(f64, usize)>> = (arch.min_links..=arch.max_links).map(|c| vec![(0.0, 0); c as usize]).collect();
+    let mut link_sq: Vec<Vec<(f64, usize)>> = (arch.min_links..=arch.max_links)
+        .map(|c| vec![(0.0, 0); c as usize])
+        .collect();
     for (i, s) in val.iter().enumerate() {
         let ci = (s.count - arch.min_links) as usize;
         let (pred, lengths_true_count, lengths_pred): (u32, Vec<f32>, Vec<f32>) = match arch.kind {
@@ -711,7 +738,13 @@ pub fn validate(arch: &Arch, weights: &[f32], data: &Dataset) -> Result<(Validat
             .map(|links| {
                 links
                     .iter()
-                    .map(|&(s, c)| if c > 0 { (s / c as f64).sqrt().max(1e-3) } else { pooled.max(1e-3) })
+                    .map(|&(s, c)| {
+                        if c > 0 {
+                            (s / c as f64).sqrt().max(1e-3)
+                        } else {
+                            pooled.max(1e-3)
+                        }
+                    })
                     .collect()
             })
             .collect(),
