@@ -157,7 +157,10 @@ impl LearnedEstimator {
         Self::new(file.header.arch.clone(), file.header.calibration.clone(), &file.weights)
     }
 
-    /// An estimator over flat weights of `arch` (as the file format checks, the length must match).
+    /// An estimator over flat weights of `arch`.
+    ///
+    /// # Panics
+    /// If `weights` is shorter than `arch.param_count()` ([`ModelFile::read`] checks this for files).
     pub fn new(arch: Arch, calibration: Calibration, weights: &[f32]) -> Self {
         let mut at = 0;
         let nets: Vec<StreamNet> = arch
