@@ -6,6 +6,7 @@
 //! fuses estimates into a posterior.
 
 pub mod geometric;
+pub mod learned;
 
 use serde::{Deserialize, Serialize};
 

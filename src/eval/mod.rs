@@ -185,7 +185,22 @@ pub struct EstimatorSpec {
 }
 
 /// The estimators `eval` knows, by name. A name may fuse several with `+` (weights 1).
-pub const KNOWN_ESTIMATORS: &[&str] = &[GEOMETRIC, SKELETON_SPAN];
+pub const KNOWN_ESTIMATORS: &[&str] = &[GEOMETRIC, "holistic", "pipeline", SKELETON_SPAN];
+
+/// What `morph eval` scores when not told: the service's default (the fused estimator)
+/// first, then each part alone and the reference baseline.
+#[cfg(feature = "learned")]
+pub const DEFAULT_SPECS: &[&str] = &[DEFAULT_ESTIMATOR, GEOMETRIC, "pipeline", "holistic", SKELETON_SPAN];
+/// What `morph eval` scores when not told (no learned models in this build).
+#[cfg(not(feature = "learned"))]
+pub const DEFAULT_SPECS: &[&str] = &[GEOMETRIC, SKELETON_SPAN];
+
+/// The estimator the service uses: the best fused one measured (README, "Results").
+#[cfg(feature = "learned")]
+pub const DEFAULT_ESTIMATOR: &str = "geometric+pipeline";
+/// The estimator the service uses (no learned models in this build).
+#[cfg(not(feature = "learned"))]
+pub const DEFAULT_ESTIMATOR: &str = GEOMETRIC;
 
 /// Name of the training-free geometric estimator.
 pub const GEOMETRIC: &str = "geometric";
@@ -193,7 +208,11 @@ pub const GEOMETRIC: &str = "geometric";
 /// Builds specs for `names` (each `a` or `a+b+…`). `models_dir` is where learned
 /// estimators will find their weights; the reference estimator needs none.
 pub fn estimator_specs(names: &[String], models_dir: Option<&Path>, cfg: &Config) -> Result<Vec<EstimatorSpec>> {
-    let _ = models_dir;
+    // Learned models live in `models_dir`, else in the shipped `models/` directory.
+    #[cfg_attr(not(feature = "learned"), allow(unused_variables))]
+    let models = models_dir
+        .map(Path::to_path_buf)
+        .unwrap_or_else(|| PathBuf::from("models"));
     let mut specs = Vec::with_capacity(names.len());
     for name in names {
         let mut parts: Vec<(f64, EstimatorFactory)> = Vec::new();
@@ -202,6 +221,14 @@ pub fn estimator_specs(names: &[String], models_dir: Option<&Path>, cfg: &Config
                 GEOMETRIC => {
                     let (g, counts) = (cfg.geometric.clone(), cfg.chain.link_count);
                     Box::new(move || Box::new(GeometricEstimator::new(g.clone(), counts)) as Box<dyn Estimator>)
+                }
+                #[cfg(feature = "learned")]
+                kind @ ("holistic" | "pipeline") => {
+                    let path = models.join(format!("{kind}.morphnn"));
+                    let file = std::sync::Arc::new(crate::estimation::learned::ModelFile::read(&path)?);
+                    Box::new(move || {
+                        Box::new(crate::estimation::learned::LearnedEstimator::from_file(&file)) as Box<dyn Estimator>
+                    })
                 }
                 SKELETON_SPAN => {
                     let cfg = cfg.clone();
