@@ -903,7 +903,7 @@ mod tests {
     fn best_placement_keeps_spacing_and_finds_peaks() {
         let cfg = crate::config::Config::default().geometric;
         let est = GeometricEstimator::new(cfg, [2, 6]);
-        let mut r = vec![-1.0; 100];
+        let mut r = vec![-5.0; 100];
         r[30] = 10.0;
         r[32] = 9.0;
         r[70] = 8.0;
