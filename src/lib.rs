@@ -4,7 +4,7 @@
 //!
 //! ```text
 //! chain (the body model, shared)
-//! sim ──> sensor ──> perception ──> (estimation ──> belief ──> network ──> planner)
+//! sim ──> sensor ──> perception ──> estimation ──> belief ──> (network ──> planner)
 //!  │                     │
 //!  └──────> corpus <─────┘   recorded sequences for training and evaluation
 //! ```
