@@ -410,3 +410,98 @@ impl PerceptionBench {
             )
     }
 }
+
+/// Per-frame cost of the geometric estimator and the belief update, one core.
+#[derive(Debug, Clone, Serialize)]
+pub struct EstimateBench {
+    /// Frames timed.
+    pub frames: usize,
+    /// Mean arm points per frame.
+    pub points_mean: f64,
+    /// `GeometricEstimator::observe` + `estimate` + `Belief::fuse`, median, ms.
+    pub frame_ms_median: f64,
+    /// Same, 90th percentile, ms.
+    pub frame_ms_p90: f64,
+    /// `observe` alone (the per-frame fit), median, ms.
+    pub observe_ms_median: f64,
+    /// `Belief::fuse` alone, median, µs.
+    pub fuse_us_median: f64,
+}
+
+impl EstimateBench {
+    /// Human-readable table.
+    pub fn table(&self) -> String {
+        format!(
+            "geometric estimator + belief, {} frames of one arm ({:.0} points each on average), 1 core\n\
+             frame (observe + estimate + fuse): median {:.3} ms, p90 {:.3} ms\n\
+             observe alone: median {:.3} ms; belief fuse alone: median {:.1} µs\n",
+            self.frames,
+            self.points_mean,
+            self.frame_ms_median,
+            self.frame_ms_p90,
+            self.observe_ms_median,
+            self.fuse_us_median
+        )
+    }
+}
+
+/// Times the geometric estimator and the belief over `frames` frames of seeded sequences
+/// (100 frames each, paper motion, the embedded default configuration); rendering is not timed.
+pub fn run_estimate(frames: usize) -> Result<EstimateBench> {
+    use crate::belief::Belief;
+    use crate::estimation::geometric::GeometricEstimator;
+    use crate::estimation::{ArmFrame, Estimator, Plane};
+
+    let cfg = Config::default();
+    let [lo, hi] = cfg.chain.link_count;
+    let (mut frame_ms, mut fuse_us) = (Vec::with_capacity(frames), Vec::with_capacity(frames));
+    let mut observe_ms = Vec::with_capacity(frames);
+    let mut points = 0usize;
+    let mut seed = 0u64;
+    while frame_ms.len() < frames {
+        let setup = SequenceSetup::draw(&cfg, seed, None, MotionKind::Paper)?;
+        let pose = setup.camera.world_from_camera;
+        let m = pose.rotation.to_rotation_matrix().into_inner();
+        let support = Plane {
+            normal: [m[(2, 0)], m[(2, 1)], m[(2, 2)]],
+            offset: pose.translation.vector.z,
+        };
+        let mut renderer = Renderer::new(setup.camera.intrinsics);
+        let mut sim = SequenceSim::new(&cfg, setup, seed);
+        let mut est = GeometricEstimator::new(cfg.geometric.clone(), cfg.chain.link_count);
+        let mut belief = Belief::uniform(1, lo as u32, hi as u32);
+        for f in 0..100 {
+            if frame_ms.len() >= frames {
+                break;
+            }
+            let sf = sim.step(&mut renderer);
+            let pts: Vec<[f32; 3]> = sf.frame.arm_points().collect();
+            points += pts.len();
+            let t0 = Instant::now();
+            est.observe(&ArmFrame {
+                index: f,
+                time_s: f as f64 / cfg.camera.rate_hz,
+                points: &pts,
+                skeleton: &[],
+                support: Some(support),
+            });
+            let to = Instant::now();
+            let e = est.estimate();
+            let t1 = Instant::now();
+            observe_ms.push((to - t0).as_secs_f64() * 1e3);
+            belief.fuse(f as f64 / cfg.camera.rate_hz, &[("geometric", 1.0, &e)]);
+            let t2 = Instant::now();
+            frame_ms.push((t2 - t0).as_secs_f64() * 1e3);
+            fuse_us.push((t2 - t1).as_secs_f64() * 1e6);
+        }
+        seed += 1;
+    }
+    Ok(EstimateBench {
+        frames,
+        points_mean: points as f64 / frames.max(1) as f64,
+        frame_ms_median: median(&mut frame_ms),
+        frame_ms_p90: percentile(&mut frame_ms, 0.9),
+        observe_ms_median: median(&mut observe_ms),
+        fuse_us_median: median(&mut fuse_us),
+    })
+}

@@ -215,6 +215,15 @@ enum BenchCommand {
         #[arg(long)]
         quick: bool,
     },
+    /// Per-frame cost of the geometric estimator plus the belief update.
+    Estimate {
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+        /// Frames to measure.
+        #[arg(long, default_value_t = 1000)]
+        frames: usize,
+    },
     /// Perception speed and segmentation quality on simulated full scenes.
     Perception {
         /// Print one JSON object.
@@ -547,6 +556,15 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     "streaming inference + belief, one frame: holistic {:.0} µs, pipeline {:.0} µs",
                     bench.infer_holistic_us, bench.infer_pipeline_us
                 );
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Bench(BenchCommand::Estimate { json, frames }) => {
+            let bench = morph::bench::run_estimate(frames)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&bench)?);
+            } else {
+                print!("{}", bench.table());
             }
             Ok(ExitCode::SUCCESS)
         }
