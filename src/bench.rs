@@ -450,7 +450,7 @@ impl EstimateBench {
 pub fn run_estimate(frames: usize) -> Result<EstimateBench> {
     use crate::belief::Belief;
     use crate::estimation::geometric::GeometricEstimator;
-    use crate::estimation::{ArmFrame, Estimator, Plane};
+    use crate::estimation::{ArmFrame, Estimator};
 
     let cfg = Config::default();
     let [lo, hi] = cfg.chain.link_count;
@@ -460,12 +460,7 @@ pub fn run_estimate(frames: usize) -> Result<EstimateBench> {
     let mut seed = 0u64;
     while frame_ms.len() < frames {
         let setup = SequenceSetup::draw(&cfg, seed, None, MotionKind::Paper)?;
-        let pose = setup.camera.world_from_camera;
-        let m = pose.rotation.to_rotation_matrix().into_inner();
-        let support = Plane {
-            normal: [m[(2, 0)], m[(2, 1)], m[(2, 2)]],
-            offset: pose.translation.vector.z,
-        };
+        let support = crate::eval::support_plane(&setup.camera);
         let mut renderer = Renderer::new(setup.camera.intrinsics);
         let mut sim = SequenceSim::new(&cfg, setup, seed);
         let mut est = GeometricEstimator::new(cfg.geometric.clone(), cfg.chain.link_count);

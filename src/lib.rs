@@ -34,6 +34,7 @@ pub mod perception;
 pub mod rng;
 pub mod sensor;
 pub mod sim;
+pub mod stats;
 pub mod store;
 
 pub use error::{Error, Result};

@@ -4,22 +4,13 @@ use morph::belief::{BELIEF_VERSION, Belief};
 use morph::chain::{ChainTemplate, Link};
 use morph::config::{Config, MotionKind};
 use morph::estimation::geometric::GeometricEstimator;
-use morph::estimation::{ArmFrame, Estimator, Plane};
+use morph::estimation::{ArmFrame, Estimator};
+use morph::eval::support_plane;
 use morph::sim::{Renderer, SequenceSetup, SequenceSim};
-
-/// The support plane (world z = 0) in the camera frame of `setup`.
-fn support(setup: &SequenceSetup) -> Plane {
-    let pose = setup.camera.world_from_camera;
-    let m = pose.rotation.to_rotation_matrix().into_inner();
-    Plane {
-        normal: [m[(2, 0)], m[(2, 1)], m[(2, 2)]],
-        offset: pose.translation.vector.z,
-    }
-}
 
 /// Runs the geometric estimator over `frames` frames and returns the belief after each.
 fn watch(cfg: &Config, setup: SequenceSetup, seed: u64, frames: usize) -> Vec<Belief> {
-    let plane = support(&setup);
+    let plane = support_plane(&setup.camera);
     let mut renderer = Renderer::new(setup.camera.intrinsics);
     let mut sim = SequenceSim::new(cfg, setup, seed);
     let mut est = GeometricEstimator::new(cfg.geometric.clone(), cfg.chain.link_count);

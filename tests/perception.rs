@@ -3,12 +3,24 @@
 use std::collections::BTreeMap;
 
 use morph::bench::full_scene_config;
+use morph::config::Config;
 use morph::perception::{Segmenter, Tracker};
 use morph::sensor::DepthCamera;
 use morph::sim::{ArmsSim, Renderer};
 
 fn renderer(camera: &DepthCamera) -> Renderer {
     Renderer::new(camera.intrinsics)
+}
+
+/// Segmentation and a world-frame tracker for `camera`.
+fn perception(cfg: &Config, camera: &DepthCamera) -> (Segmenter, Tracker) {
+    let seg = Segmenter::new(cfg.segmentation.clone(), camera);
+    let tracker = Tracker::new(
+        cfg.tracking.clone(),
+        cfg.skeleton.clone(),
+        Some(camera.world_from_camera),
+    );
+    (seg, tracker)
 }
 
 #[test]
@@ -23,12 +35,7 @@ fn two_arms_in_one_view_keep_stable_ids_and_true_bases() {
         let camera = sim.camera.clone();
         let bases: Vec<[f64; 3]> = sim.chains.iter().map(|c| c.base.translation.vector.into()).collect();
         let mut r = renderer(&camera);
-        let mut seg = Segmenter::new(cfg.segmentation.clone(), &camera);
-        let mut tracker = Tracker::new(
-            cfg.tracking.clone(),
-            cfg.skeleton.clone(),
-            Some(camera.world_from_camera),
-        );
+        let (mut seg, mut tracker) = perception(&cfg, &camera);
         let mut arm_of_track: BTreeMap<u32, usize> = BTreeMap::new();
         let mut both_seen = 0;
         let frames = 40;
@@ -77,12 +84,7 @@ fn a_lone_arm_gets_one_track_standing_on_the_table() {
     let mut sim = ArmsSim::new(&cfg, 11, 1, 0.0);
     let camera = sim.camera.clone();
     let mut r = renderer(&camera);
-    let mut seg = Segmenter::new(cfg.segmentation.clone(), &camera);
-    let mut tracker = Tracker::new(
-        cfg.tracking.clone(),
-        cfg.skeleton.clone(),
-        Some(camera.world_from_camera),
-    );
+    let (mut seg, mut tracker) = perception(&cfg, &camera);
     let mut ids = std::collections::BTreeSet::new();
     for _ in 0..30 {
         let f = sim.step(&mut r);

@@ -23,6 +23,7 @@ use nalgebra::{Matrix3, SymmetricEigen, Vector3};
 
 use crate::config::GeometricConfig;
 use crate::estimation::{ArmFrame, Estimate, Estimator, Hypothesis, JointEstimate, LinkEstimate, P, Plane};
+use crate::stats::median;
 
 type V = Vector3<f64>;
 
@@ -86,8 +87,6 @@ pub struct GeometricEstimator {
     tip_arcs: Vec<f64>,
     /// Arc length of the centre curve's end per frame.
     arc_ends: Vec<f64>,
-    /// The last frame's corner arcs (for diagnostics).
-    last_corners: Vec<f64>,
 }
 
 impl GeometricEstimator {
@@ -103,18 +102,7 @@ impl GeometricEstimator {
             arc_max: 0.0,
             tip_arcs: Vec::new(),
             arc_ends: Vec::new(),
-            last_corners: Vec::new(),
         }
-    }
-
-    /// Arc positions (m from the base) of the corners found in the last frame.
-    pub fn last_corners(&self) -> &[f64] {
-        &self.last_corners
-    }
-
-    /// Per arc cell: frames it was visible in and frames it showed a corner.
-    pub fn cell_record(&self) -> (&[u32], &[u32]) {
-        (&self.cells.visible, &self.cells.corners)
     }
 
     fn cell_of(&self, s: f64) -> usize {
@@ -167,7 +155,7 @@ impl GeometricEstimator {
     /// Log marginal likelihood per joint count 0..=k_max over placements in `cells`
     /// (sum over placements, spacing enforced), less the log number of placements.
     fn placement_evidence(&self, ratios: &[f64], k_max: usize) -> Vec<f64> {
-        let gap = (self.cfg.min_joint_spacing_m / self.cfg.bin_m).round().max(1.0) as usize;
+        let gap = self.gap_cells();
         let m = ratios.len();
         // Joints keep `gap` cells from the base and from the tip too.
         let lo = gap.min(m);
@@ -204,21 +192,20 @@ impl GeometricEstimator {
         evidence.iter().zip(&count).map(|(e, n)| e - n).collect()
     }
 
-    /// The most likely placement of `k` joints (cell indices, base to tip).
-    fn best_placement(&self, ratios: &[f64], k: usize) -> Option<Vec<usize>> {
-        if k == 0 {
-            return Some(Vec::new());
-        }
-        let gap = (self.cfg.min_joint_spacing_m / self.cfg.bin_m).round().max(1.0) as usize;
+    /// The most likely placement of every joint count `0..=k_max` (cell indices, base to
+    /// tip; `None` where that many joints do not fit). One table serves every count: the
+    /// best score of `j` joints in the first `c` cells does not depend on how many follow.
+    fn best_placements(&self, ratios: &[f64], k_max: usize) -> Vec<Option<Vec<usize>>> {
+        let gap = self.gap_cells();
         let m = ratios.len();
         let (lo, hi) = (gap.min(m), m.saturating_sub(gap));
-        // g[c][k]: best score of k joints in cells < c, with the last joint's cell.
-        let mut g = vec![vec![(f64::NEG_INFINITY, usize::MAX); k + 1]; m + 1];
+        // g[c][j]: best score of j joints in cells < c, with the last joint's cell.
+        let mut g = vec![vec![(f64::NEG_INFINITY, usize::MAX); k_max + 1]; m + 1];
         for row in g.iter_mut() {
             row[0] = (0.0, usize::MAX);
         }
         for c in 0..m {
-            for j in 1..=k {
+            for j in 1..=k_max {
                 let mut best = g[c][j];
                 if c >= lo && c < hi {
                     let before = if c + 1 > gap {
@@ -236,22 +223,31 @@ impl GeometricEstimator {
                 g[c + 1][j] = best;
             }
         }
-        if !g[m][k].0.is_finite() {
-            return None;
-        }
-        let mut out = Vec::with_capacity(k);
-        let (mut c, mut j) = (m, k);
-        while j > 0 {
-            let cell = g[c][j].1;
-            if cell == usize::MAX {
-                return None;
-            }
-            out.push(cell);
-            c = (cell + 1).saturating_sub(gap);
-            j -= 1;
-        }
-        out.reverse();
-        Some(out)
+        (0..=k_max)
+            .map(|k| {
+                if !g[m][k].0.is_finite() {
+                    return None;
+                }
+                let mut out = Vec::with_capacity(k);
+                let (mut c, mut j) = (m, k);
+                while j > 0 {
+                    let cell = g[c][j].1;
+                    if cell == usize::MAX {
+                        return None;
+                    }
+                    out.push(cell);
+                    c = (cell + 1).saturating_sub(gap);
+                    j -= 1;
+                }
+                out.reverse();
+                Some(out)
+            })
+            .collect()
+    }
+
+    /// Cells two joints (or a joint and the base or tip) must keep between them.
+    fn gap_cells(&self) -> usize {
+        (self.cfg.min_joint_spacing_m / self.cfg.bin_m).round().max(1.0) as usize
     }
 
     /// The chain under `n` links given joint cells `placement`.
@@ -340,11 +336,7 @@ impl GeometricEstimator {
 
     fn fold(&mut self, fit: Option<(FrameFit, FrameEvidence)>) {
         self.frames += 1;
-        let Some((fit, ev)) = fit else {
-            self.last_corners.clear();
-            return;
-        };
-        self.last_corners.clone_from(&ev.corners);
+        let Some((fit, ev)) = fit else { return };
         let cells = self.cell_of(ev.arc_max) + 1;
         self.grow_cells(cells);
         self.arc_max = self.arc_max.max(ev.arc_max);
@@ -399,26 +391,27 @@ impl Estimator for GeometricEstimator {
         let mut ratios = self.cell_log_ratios();
         // Cells past where most frames end come from a few frames whose walk ran long
         // (a bridge across an occlusion): they hold no joint.
-        if let Some(end) = quantile(&self.arc_ends, 0.9) {
+        if let Some(end) = nearest_rank(&self.arc_ends, 0.9) {
             ratios.truncate(self.cell_of(end) + 1);
         }
         let k_max = self.max_links as usize - 1;
         let evidence = self.placement_evidence(&ratios, k_max);
+        let seen = self.cells.visible.iter().any(|&v| v > 0);
         let log_likelihood = (0..k)
             .map(|i| {
                 let joints = self.min_links as usize + i - 1;
-                if self.cells.visible.iter().all(|&v| v == 0) {
-                    0.0
-                } else {
+                if seen {
                     evidence.get(joints).copied().unwrap_or(f64::NEG_INFINITY) / self.cfg.temperature
+                } else {
+                    0.0
                 }
             })
             .collect();
+        let placements = self.best_placements(&ratios, k_max);
         let hypotheses = (0..k as u32)
             .map(|i| {
                 let n = self.min_links + i;
-                let placement = self.best_placement(&ratios, n as usize - 1);
-                self.hypothesis(n, placement.as_deref())
+                self.hypothesis(n, placements[n as usize - 1].as_deref())
             })
             .collect();
         Estimate {
@@ -829,27 +822,14 @@ fn v3(p: &P) -> V {
     V::new(p[0] as f64, p[1] as f64, p[2] as f64)
 }
 
-fn quantile(xs: &[f64], q: f64) -> Option<f64> {
+/// The nearest-rank `q` quantile.
+fn nearest_rank(xs: &[f64], q: f64) -> Option<f64> {
     if xs.is_empty() {
         return None;
     }
     let mut v = xs.to_vec();
     v.sort_by(f64::total_cmp);
     Some(v[((v.len() - 1) as f64 * q).round() as usize])
-}
-
-fn median(xs: &[f64]) -> Option<f64> {
-    if xs.is_empty() {
-        return None;
-    }
-    let mut v = xs.to_vec();
-    v.sort_by(f64::total_cmp);
-    let m = v.len() / 2;
-    Some(if v.len() % 2 == 1 {
-        v[m]
-    } else {
-        0.5 * (v[m - 1] + v[m])
-    })
 }
 
 fn log_add(a: f64, b: f64) -> f64 {
@@ -907,7 +887,7 @@ mod tests {
         r[30] = 10.0;
         r[32] = 9.0;
         r[70] = 8.0;
-        assert_eq!(est.best_placement(&r, 2), Some(vec![30, 70]));
+        assert_eq!(est.best_placements(&r, 2)[2], Some(vec![30, 70]));
         let ev = est.placement_evidence(&r, 3);
         assert!(ev[2] > ev[1] && ev[2] > ev[3], "{ev:?}");
     }

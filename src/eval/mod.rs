@@ -29,6 +29,7 @@ use crate::error::{Error, Result};
 use crate::estimation::geometric::GeometricEstimator;
 use crate::estimation::{ArmFrame, Estimator, P, Plane};
 use crate::perception::Skeletoniser;
+use crate::sensor::DepthCamera;
 use crate::sim::{Renderer, SequenceSim};
 
 pub use reference::{SKELETON_SPAN, SkeletonSpan};
@@ -109,12 +110,7 @@ impl Replayer {
         let base = (cam_from_world * Point3::from(setup.chain.base.translation.vector))
             .coords
             .cast::<f32>();
-        let r_wc = setup.camera.world_from_camera.rotation.to_rotation_matrix();
-        let n = r_wc.matrix().row(2).transpose();
-        let support = Plane {
-            normal: [n.x, n.y, n.z],
-            offset: setup.camera.world_from_camera.translation.z,
-        };
+        let support = support_plane(&setup.camera);
         if setup.camera.intrinsics != *self.renderer.intrinsics() {
             self.renderer = Renderer::new(setup.camera.intrinsics);
         }
@@ -186,6 +182,17 @@ pub struct EstimatorSpec {
 
 /// The estimators `eval` knows, by name. A name may fuse several with `+` (weights 1).
 pub const KNOWN_ESTIMATORS: &[&str] = &[GEOMETRIC, "holistic", "pipeline", SKELETON_SPAN];
+
+/// The simulator's support plane (world z = 0) in `camera`'s optical frame, normal up:
+/// what perception's plane removal hands the estimators.
+pub fn support_plane(camera: &DepthCamera) -> Plane {
+    let pose = camera.world_from_camera;
+    let n = pose.rotation.to_rotation_matrix().matrix().row(2).transpose();
+    Plane {
+        normal: [n.x, n.y, n.z],
+        offset: pose.translation.z,
+    }
+}
 
 /// What `morph eval` scores when not told: the service's default (the fused estimator)
 /// first, then each part alone and the reference baseline.

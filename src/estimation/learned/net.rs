@@ -46,6 +46,18 @@ fn tensor<B: Backend>(flat: &[f32], at: &mut usize, rows: usize, cols: usize, de
     Tensor::from_data(data, device)
 }
 
+/// One LSTM step from fused pre-activations `gates` = [i | f | g | o] (each `hd` wide)
+/// and the cell state: the new hidden and cell states.
+fn lstm_cell<B: Backend>(gates: Tensor<B, 2>, c: Tensor<B, 2>, hd: usize) -> (Tensor<B, 2>, Tensor<B, 2>) {
+    let s = sigmoid(gates.clone());
+    let i = s.clone().narrow(1, 0, hd);
+    let f = s.clone().narrow(1, hd, hd);
+    let o = s.narrow(1, 3 * hd, hd);
+    let g = gates.narrow(1, 2 * hd, hd).tanh();
+    let c = f * c + i * g;
+    (o * c.clone().tanh(), c)
+}
+
 impl<B: Backend> FusedLstm<B> {
     /// Builds the tensors from `flat` (exactly `shape.param_count()` values).
     pub fn from_flat(shape: NetShape, flat: &[f32], device: &B::Device) -> Self {
@@ -119,13 +131,7 @@ impl<B: Backend> FusedLstm<B> {
             let mut outs = Vec::with_capacity(steps);
             for t in 0..steps {
                 let gates = xp.clone().narrow(1, t, 1).reshape([batch, 4 * h_dim]) + h.matmul(layer.w_hh.clone());
-                let s = sigmoid(gates.clone());
-                let i = s.clone().narrow(1, 0, h_dim);
-                let f = s.clone().narrow(1, h_dim, h_dim);
-                let o = s.narrow(1, 3 * h_dim, h_dim);
-                let g = gates.narrow(1, 2 * h_dim, h_dim).tanh();
-                c = f * c + i * g;
-                h = o * c.clone().tanh();
+                (h, c) = lstm_cell(gates, c, h_dim);
                 outs.push(h.clone());
             }
             seq = Tensor::stack(outs, 1);
@@ -198,13 +204,7 @@ pub fn fused_grads<B: AutodiffBackend>(
             let xp_t =
                 Tensor::<B, 2>::from_inner(xp_all.clone().narrow(0, t, 1).reshape([batch, 4 * hd])).require_grad();
             let gates = xp_t.clone() + h.matmul(w_hh.clone()) + b.clone();
-            let s = sigmoid(gates.clone());
-            let i = s.clone().narrow(1, 0, hd);
-            let f = s.clone().narrow(1, hd, hd);
-            let o = s.narrow(1, 3 * hd, hd);
-            let g = gates.narrow(1, 2 * hd, hd).tanh();
-            c = f * c + i * g;
-            h = o * c.clone().tanh();
+            (h, c) = lstm_cell(gates, c, hd);
             xp.push(xp_t);
             outs.push(h.clone());
         }
