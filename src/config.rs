@@ -56,6 +56,9 @@ pub struct GeometricConfig {
     pub bin_m: f64,
     /// Fewest points that make a bin.
     pub min_bin_points: usize,
+    /// Half-width of the triangular kernel that smooths the centre curve along the arc,
+    /// metres: one bin's mean of a few surface points zig-zags across the link.
+    pub smooth_m: f64,
     /// Arc length on each side of a candidate corner over which directions are fitted, metres.
     pub window_m: f64,
     /// Smallest bend that counts as a corner, degrees.
@@ -66,6 +69,14 @@ pub struct GeometricConfig {
     pub link_margin_m: f64,
     /// Closest two joints (or a joint and the base or tip) may be along the chain, metres.
     pub min_joint_spacing_m: f64,
+    /// Longest stretch of the centre curve without points that a run of it still spans,
+    /// metres: a link seen at grazing angles or passed in front of keeps its corners.
+    pub max_gap_m: f64,
+    /// A cell whose corner rate is below this fraction of a stronger cell's within
+    /// `spill_reach` × `min_joint_spacing_m` is spill-over from that joint (rounded bends).
+    pub spill_ratio: f64,
+    /// Reach of the spill-over test, in units of `min_joint_spacing_m`.
+    pub spill_reach: f64,
     /// Beta prior (a, b) over how often a stretch of link with no joint shows a corner
     /// anyway (noise, occlusion edges): b > a says rarely.
     pub false_corner_prior: [f64; 2],
@@ -566,6 +577,8 @@ impl Config {
             ("corner_tolerance_m", g.corner_tolerance_m),
             ("link_margin_m", g.link_margin_m),
             ("min_joint_spacing_m", g.min_joint_spacing_m),
+            ("max_gap_m", g.max_gap_m),
+            ("spill_reach", g.spill_reach),
             ("evidence_weight", g.evidence_weight),
             ("match_tolerance_m", g.match_tolerance_m),
             ("temperature", g.temperature),
@@ -583,6 +596,12 @@ impl Config {
                 "geometric.false_corner_prior = {:?}: both must be >= 1",
                 g.false_corner_prior
             )
+        })?;
+        check((0.0..=1.0).contains(&g.spill_ratio), || {
+            format!("geometric.spill_ratio = {}: must lie in [0, 1]", g.spill_ratio)
+        })?;
+        check(g.smooth_m.is_finite() && g.smooth_m >= 0.0, || {
+            format!("geometric.smooth_m = {}: must be >= 0", g.smooth_m)
         })?;
         check(g.max_points >= 16 && g.neighbours >= 2 && g.min_bin_points >= 1, || {
             "geometric: max_points >= 16, neighbours >= 2 and min_bin_points >= 1 are needed".into()

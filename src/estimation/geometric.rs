@@ -31,6 +31,10 @@ type V = Vector3<f64>;
 const ARC_ONLY_SIGMA_M: f64 = 0.03;
 /// Floor on a link's length sigma, metres.
 const MIN_SIGMA_M: f64 = 0.001;
+/// Points near the support plane closer than this belong to one contact, metres.
+const CONTACT_GAP_M: f64 = 0.05;
+/// Contacts of two frames closer than this are one place, metres.
+const CONTACT_MERGE_M: f64 = 0.08;
 
 /// A joint centre located in one frame.
 #[derive(Debug, Clone, Copy)]
@@ -87,6 +91,16 @@ pub struct GeometricEstimator {
     tip_arcs: Vec<f64>,
     /// Arc length of the centre curve's end per frame.
     arc_ends: Vec<f64>,
+    /// Places on the support plane where the arm met it, with how many frames showed each:
+    /// the base is the one that stays, a tip dipping to the plane comes and goes.
+    contacts: Vec<Contact>,
+}
+
+/// A place where the arm meets the support plane, accumulated over frames.
+#[derive(Debug, Clone, Copy)]
+struct Contact {
+    centre: V,
+    frames: u32,
 }
 
 impl GeometricEstimator {
@@ -102,6 +116,30 @@ impl GeometricEstimator {
             arc_max: 0.0,
             tip_arcs: Vec::new(),
             arc_ends: Vec::new(),
+            contacts: Vec::new(),
+        }
+    }
+
+    /// The contact seen in the most frames: where the base stands.
+    fn base_contact(&self) -> Option<V> {
+        self.contacts.iter().max_by_key(|c| c.frames).map(|c| c.centre)
+    }
+
+    /// Counts this frame's contacts, merging each with a known one within `CONTACT_MERGE_M`.
+    fn note_contacts(&mut self, seen: &[V]) {
+        for &c in seen {
+            match self
+                .contacts
+                .iter_mut()
+                .find(|k| (k.centre - c).norm() <= CONTACT_MERGE_M)
+            {
+                Some(k) => {
+                    k.frames += 1;
+                    // Running mean: the base does not move, so its estimate settles.
+                    k.centre += (c - k.centre) / k.frames as f64;
+                }
+                None => self.contacts.push(Contact { centre: c, frames: 1 }),
+            }
         }
     }
 
@@ -130,7 +168,7 @@ impl GeometricEstimator {
             .zip(&self.cells.corners)
             .map(|(&v, &c)| if v > 0 { c as f64 / v as f64 } else { 0.0 })
             .collect();
-        let reach = (self.cfg.min_joint_spacing_m / self.cfg.bin_m).round() as usize + 1;
+        let reach = (self.cfg.spill_reach * self.cfg.min_joint_spacing_m / self.cfg.bin_m).round() as usize + 1;
         self.cells
             .visible
             .iter()
@@ -140,7 +178,7 @@ impl GeometricEstimator {
                 let lo = i.saturating_sub(reach);
                 let hi = (i + reach).min(rate.len() - 1);
                 let peak = rate[lo..=hi].iter().copied().fold(0.0, f64::max);
-                let spill = rate[i] < 0.5 * peak;
+                let spill = rate[i] < self.cfg.spill_ratio * peak;
                 let (v, c) = (v as f64 * w, (c.min(v)) as f64 * w);
                 // Beta(a, b) over the joint's corner rate, against the false-corner rate.
                 let [pa, pb] = self.cfg.joint_corner_prior;
@@ -366,6 +404,8 @@ struct FrameEvidence {
     /// Arc spans over which a corner could have been seen.
     spans: Vec<[f64; 2]>,
     corners: Vec<f64>,
+    /// Centres of the places where the arm met the support plane.
+    contacts: Vec<V>,
 }
 
 impl FrameEvidence {
@@ -380,9 +420,14 @@ impl Estimator for GeometricEstimator {
     }
 
     fn observe(&mut self, frame: &ArmFrame<'_>) {
+        let base = self.base_contact();
         let fit = frame
             .support
-            .and_then(|s| fit_frame(&self.cfg, frame.index as u32, frame.points, s));
+            .and_then(|s| fit_frame(&self.cfg, frame.index as u32, frame.points, s, base));
+        if let Some((_, ev)) = &fit {
+            let contacts = ev.contacts.clone();
+            self.note_contacts(&contacts);
+        }
         self.fold(fit);
     }
 
@@ -428,7 +473,13 @@ impl Estimator for GeometricEstimator {
 }
 
 /// Orders, bins and fits one frame; `None` when too little of the arm is seen.
-fn fit_frame(cfg: &GeometricConfig, index: u32, points: &[P], support: Plane) -> Option<(FrameFit, FrameEvidence)> {
+fn fit_frame(
+    cfg: &GeometricConfig,
+    index: u32,
+    points: &[P],
+    support: Plane,
+    base_hint: Option<V>,
+) -> Option<(FrameFit, FrameEvidence)> {
     let stride = points.len().div_ceil(cfg.max_points).max(1);
     let pts: Vec<P> = points
         .iter()
@@ -441,7 +492,7 @@ fn fit_frame(cfg: &GeometricConfig, index: u32, points: &[P], support: Plane) ->
     }
     let up = V::from(support.normal);
     let height = |p: &P| up.dot(&v3(p)) + support.offset;
-    let arc = geodesic_from_base(cfg, &pts, &height)?;
+    let (arc, contacts) = geodesic_from_base(cfg, &pts, &height, base_hint)?;
 
     // Centre curve: mean point per arc bin.
     let bin = cfg.bin_m;
@@ -455,9 +506,27 @@ fn fit_frame(cfg: &GeometricConfig, index: u32, points: &[P], support: Plane) ->
             sums[b].1 += 1;
         }
     }
-    let centres: Vec<Option<V>> = sums
+    let raw: Vec<Option<V>> = sums
         .iter()
         .map(|&(s, c)| (c >= cfg.min_bin_points).then(|| s / c as f64))
+        .collect();
+    // Smooth along the arc (triangular kernel, filled bins only): a corner survives, the
+    // side-to-side jitter of a few points per bin does not.
+    let half = (cfg.smooth_m / bin).round() as usize;
+    let centres: Vec<Option<V>> = (0..nb)
+        .map(|k| {
+            raw[k]?;
+            let (mut acc, mut w) = (V::zeros(), 0.0);
+            let lo = k.saturating_sub(half);
+            for (i, c) in raw.iter().enumerate().take(k + half + 1).skip(lo) {
+                if let Some(c) = c {
+                    let wi = (half + 1 - i.abs_diff(k)) as f64;
+                    acc += c * wi;
+                    w += wi;
+                }
+            }
+            Some(acc / w)
+        })
         .collect();
 
     // Corners: split the centre curve top-down (Douglas–Peucker) wherever it strays from
@@ -545,10 +614,13 @@ fn fit_frame(cfg: &GeometricConfig, index: u32, points: &[P], support: Plane) ->
     let corners: Vec<f64> = breaks[1..breaks.len() - 1].iter().map(|&b| bin_arc(valid[b])).collect();
     let poly_max = poly_arc[poly_arc.len() - 1];
     // Spans where a corner could have shown: runs of filled bins, less min_len at each end.
+    let max_gap = ((cfg.max_gap_m / bin).round() as usize).max(1);
     let mut spans = Vec::new();
     let mut run_start = valid[0];
     for w in 0..valid.len() {
-        let end_of_run = w + 1 == valid.len() || valid[w + 1] > valid[w] + 2;
+        // The curve bridges short gaps (a stretch seen at grazing angles, a link passing
+        // in front): a corner there is still seen, so only a long gap ends a run.
+        let end_of_run = w + 1 == valid.len() || valid[w + 1] > valid[w] + max_gap;
         if end_of_run {
             let (a, b) = (run_start + min_len, valid[w].saturating_sub(min_len));
             if b > a {
@@ -637,6 +709,7 @@ fn fit_frame(cfg: &GeometricConfig, index: u32, points: &[P], support: Plane) ->
             arc_max: poly_max,
             spans,
             corners,
+            contacts,
         },
     ))
 }
@@ -644,7 +717,12 @@ fn fit_frame(cfg: &GeometricConfig, index: u32, points: &[P], support: Plane) ->
 /// Geodesic distance of every point from the base over a k-nearest-neighbour graph
 /// (infinite where unreachable); pieces split off by occlusion are bridged to the
 /// nearest reached point.
-fn geodesic_from_base(cfg: &GeometricConfig, pts: &[P], height: &dyn Fn(&P) -> f64) -> Option<Vec<f64>> {
+fn geodesic_from_base(
+    cfg: &GeometricConfig,
+    pts: &[P],
+    height: &dyn Fn(&P) -> f64,
+    base_hint: Option<V>,
+) -> Option<(Vec<f64>, Vec<V>)> {
     let tree: ImmutableKdTree<f32, 3> = ImmutableKdTree::new_from_slice(pts).ok()?;
     let k = NonZero::new(cfg.neighbours + 1)?;
     // Short edges only: links folded back alongside each other must not short-cut the walk.
@@ -663,17 +741,53 @@ fn geodesic_from_base(cfg: &GeometricConfig, pts: &[P], height: &dyn Fn(&P) -> f
                 .collect()
         })
         .collect();
-    let mut dist = vec![f64::INFINITY; pts.len()];
-    let mut heap = BinaryHeap::new();
-    for (i, p) in pts.iter().enumerate() {
-        let h = height(p);
-        if h < cfg.base_band_m {
-            dist[i] = h.max(0.0);
-            heap.push(Entry(dist[i], i as u32));
+    // Points at the support plane, grouped into contacts. A tip dipping to the plane
+    // is a contact too: seeding the walk there as well would merge two fronts, so the
+    // walk starts from one contact only, the one nearest where the base has stood.
+    let low: Vec<usize> = (0..pts.len()).filter(|&i| height(&pts[i]) < cfg.base_band_m).collect();
+    // Single linkage (union-find): a ring cut by the plane is one contact however its
+    // points are ordered.
+    let mut root: Vec<usize> = (0..low.len()).collect();
+    fn find(root: &mut [usize], mut i: usize) -> usize {
+        while root[i] != i {
+            root[i] = root[root[i]];
+            i = root[i];
+        }
+        i
+    }
+    for a in 0..low.len() {
+        for b in a + 1..low.len() {
+            if (v3(&pts[low[a]]) - v3(&pts[low[b]])).norm() <= CONTACT_GAP_M {
+                let (ra, rb) = (find(&mut root, a), find(&mut root, b));
+                root[ra] = rb;
+            }
         }
     }
-    if heap.is_empty() {
-        return None;
+    let mut groups: Vec<(V, Vec<usize>)> = Vec::new();
+    let mut group_of: Vec<Option<usize>> = vec![None; low.len()];
+    for (a, &point) in low.iter().enumerate() {
+        let r = find(&mut root, a);
+        let g = *group_of[r].get_or_insert_with(|| {
+            groups.push((V::zeros(), Vec::new()));
+            groups.len() - 1
+        });
+        groups[g].1.push(point);
+    }
+    for (c, m) in groups.iter_mut() {
+        *c = m.iter().map(|&j| v3(&pts[j])).sum::<V>() / m.len() as f64;
+    }
+    let chosen = match base_hint {
+        Some(b) => groups
+            .iter()
+            .min_by(|x, y| (x.0 - b).norm().total_cmp(&(y.0 - b).norm()))?,
+        None => groups.iter().max_by_key(|g| g.1.len())?,
+    };
+    let contacts: Vec<V> = groups.iter().map(|g| g.0).collect();
+    let mut dist = vec![f64::INFINITY; pts.len()];
+    let mut heap = BinaryHeap::new();
+    for &i in &chosen.1 {
+        dist[i] = height(&pts[i]).max(0.0);
+        heap.push(Entry(dist[i], i as u32));
     }
     for _ in 0..32 {
         while let Some(Entry(d, i)) = heap.pop() {
@@ -710,7 +824,7 @@ fn geodesic_from_base(cfg: &GeometricConfig, pts: &[P], height: &dyn Fn(&P) -> f
         dist[i] = dist[from] + d;
         heap.push(Entry(dist[i], i as u32));
     }
-    Some(dist)
+    Some((dist, contacts))
 }
 
 /// Min-heap entry for Dijkstra.
@@ -890,5 +1004,68 @@ mod tests {
         assert_eq!(est.best_placements(&r, 2)[2], Some(vec![30, 70]));
         let ev = est.placement_evidence(&r, 3);
         assert!(ev[2] > ev[1] && ev[2] > ev[3], "{ev:?}");
+    }
+
+    /// Surface points of a bent arm whose tip comes down to touch the support plane
+    /// (z = 0), away from the base at the origin; returns the points and the tip.
+    fn arm_touching_the_plane() -> (Vec<P>, V) {
+        let corners = [
+            V::zeros(),
+            V::new(0.0, 0.0, 0.4),
+            V::new(0.35, 0.0, 0.4),
+            V::new(0.35, 0.0, 0.0),
+        ];
+        let r = 0.03;
+        let mut pts = Vec::new();
+        for w in corners.windows(2) {
+            let (a, b) = (w[0], w[1]);
+            let d = (b - a).normalize();
+            let u = if d.z.abs() > 0.9 { V::x() } else { V::z() }.cross(&d).normalize();
+            let v = d.cross(&u);
+            let steps = ((b - a).norm() / 0.005) as usize;
+            for k in 0..=steps {
+                for m in 0..16 {
+                    let phi = m as f64 * std::f64::consts::TAU / 16.0;
+                    let p = a + (b - a) * (k as f64 / steps as f64) + (u * phi.cos() + v * phi.sin()) * r;
+                    if p.z >= 0.0 {
+                        pts.push([p.x as f32, p.y as f32, p.z as f32]);
+                    }
+                }
+            }
+        }
+        (pts, corners[3])
+    }
+
+    #[test]
+    fn the_walk_starts_at_the_base_when_the_tip_also_meets_the_plane() {
+        let cfg = crate::config::Config::default().geometric;
+        let (pts, tip) = arm_touching_the_plane();
+        let height = |p: &P| p[2] as f64;
+        let near = |c: V| -> Vec<usize> { (0..pts.len()).filter(|&i| (v3(&pts[i]) - c).norm() < 0.06).collect() };
+        for (hint, start, end) in [(V::zeros(), V::zeros(), tip), (tip, tip, V::zeros())] {
+            let (arc, contacts) = geodesic_from_base(&cfg, &pts, &height, Some(hint)).unwrap();
+            assert_eq!(contacts.len(), 2, "base and tip are both contacts: {contacts:?}");
+            let at = |c: V| median(&near(c).iter().map(|&i| arc[i]).collect::<Vec<_>>()).unwrap();
+            assert!(
+                at(start) < 0.05,
+                "the walk should start at {start:?}, arc there {}",
+                at(start)
+            );
+            // Two 0.4 m links and one of 0.35 m lie between the contacts.
+            assert!(at(end) > 1.0, "the far contact is {} m along the arm", at(end));
+        }
+    }
+
+    #[test]
+    fn the_base_is_the_contact_that_stays() {
+        let cfg = crate::config::Config::default().geometric;
+        let mut est = GeometricEstimator::new(cfg, [2, 6]);
+        let base = V::new(0.1, 0.2, 0.0);
+        for k in 0..10 {
+            // The tip touches the plane in a different place every frame.
+            est.note_contacts(&[base, V::new(0.5 + 0.1 * k as f64, 0.0, 0.0)]);
+        }
+        est.note_contacts(&[V::new(2.0, 0.0, 0.0)]);
+        assert!((est.base_contact().unwrap() - base).norm() < 1e-9);
     }
 }
