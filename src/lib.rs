@@ -17,6 +17,7 @@
 //! - [`belief`]: the fused, calibrated posterior over an arm's chain (CBOR on the wire).
 //! - [`eval`]: replaying a held-out corpus through estimators and scoring them.
 //! - [`corpus`]: the versioned on-disk corpus (CBOR shards) and its generator.
+//! - [`stats`], [`spatial`]: order statistics and neighbourhood queries used along the flow.
 //!
 //! SI units (metres, radians) throughout; the paper's 0.1 mm units appear only in reports.
 
@@ -34,6 +35,7 @@ pub mod perception;
 pub mod rng;
 pub mod sensor;
 pub mod sim;
+pub mod spatial;
 pub mod stats;
 pub mod store;
 

@@ -375,6 +375,7 @@ impl GeometricEstimator {
     fn fold(&mut self, fit: Option<(FrameFit, FrameEvidence)>) {
         self.frames += 1;
         let Some((fit, ev)) = fit else { return };
+        self.note_contacts(&ev.contacts);
         let cells = self.cell_of(ev.arc_max) + 1;
         self.grow_cells(cells);
         self.arc_max = self.arc_max.max(ev.arc_max);
@@ -424,10 +425,6 @@ impl Estimator for GeometricEstimator {
         let fit = frame
             .support
             .and_then(|s| fit_frame(&self.cfg, frame.index as u32, frame.points, s, base));
-        if let Some((_, ev)) = &fit {
-            let contacts = ev.contacts.clone();
-            self.note_contacts(&contacts);
-        }
         self.fold(fit);
     }
 
@@ -715,8 +712,9 @@ fn fit_frame(
 }
 
 /// Geodesic distance of every point from the base over a k-nearest-neighbour graph
-/// (infinite where unreachable); pieces split off by occlusion are bridged to the
-/// nearest reached point.
+/// (infinite where unreachable), and the centres of every contact with the support plane;
+/// the walk starts from the contact nearest `base_hint` (the largest without one), and
+/// pieces split off by occlusion are bridged to the nearest reached point.
 fn geodesic_from_base(
     cfg: &GeometricConfig,
     pts: &[P],
@@ -745,33 +743,12 @@ fn geodesic_from_base(
     // is a contact too: seeding the walk there as well would merge two fronts, so the
     // walk starts from one contact only, the one nearest where the base has stood.
     let low: Vec<usize> = (0..pts.len()).filter(|&i| height(&pts[i]) < cfg.base_band_m).collect();
-    // Single linkage (union-find): a ring cut by the plane is one contact however its
-    // points are ordered.
-    let mut root: Vec<usize> = (0..low.len()).collect();
-    fn find(root: &mut [usize], mut i: usize) -> usize {
-        while root[i] != i {
-            root[i] = root[root[i]];
-            i = root[i];
-        }
-        i
-    }
-    for a in 0..low.len() {
-        for b in a + 1..low.len() {
-            if (v3(&pts[low[a]]) - v3(&pts[low[b]])).norm() <= CONTACT_GAP_M {
-                let (ra, rb) = (find(&mut root, a), find(&mut root, b));
-                root[ra] = rb;
-            }
-        }
-    }
-    let mut groups: Vec<(V, Vec<usize>)> = Vec::new();
-    let mut group_of: Vec<Option<usize>> = vec![None; low.len()];
-    for (a, &point) in low.iter().enumerate() {
-        let r = find(&mut root, a);
-        let g = *group_of[r].get_or_insert_with(|| {
-            groups.push((V::zeros(), Vec::new()));
-            groups.len() - 1
-        });
-        groups[g].1.push(point);
+    // Single linkage: a ring cut by the plane is one contact however its points are ordered.
+    let low_pts: Vec<P> = low.iter().map(|&i| pts[i]).collect();
+    let (label, count) = crate::spatial::euclidean_labels(&low_pts, CONTACT_GAP_M)?;
+    let mut groups: Vec<(V, Vec<usize>)> = vec![(V::zeros(), Vec::new()); count];
+    for (&point, &l) in low.iter().zip(&label) {
+        groups[l as usize].1.push(point);
     }
     for (c, m) in groups.iter_mut() {
         *c = m.iter().map(|&j| v3(&pts[j])).sum::<V>() / m.len() as f64;

@@ -3,7 +3,6 @@
 
 use rustc_hash::{FxHashMap as HashMap, FxHashSet as HashSet};
 
-use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use nalgebra::{Matrix3, SymmetricEigen, Vector3};
 
 use crate::config::SegmentationConfig;
@@ -330,36 +329,10 @@ impl Segmenter {
         if centroids.is_empty() {
             return;
         }
-        let Ok(tree) = ImmutableKdTree::<f32, 3>::new_from_slice(&centroids) else {
+        let Some((label, clusters)) = crate::spatial::euclidean_labels(&centroids, self.cfg.cluster_tolerance_m) else {
             return;
         };
-        let tol2 = (self.cfg.cluster_tolerance_m * self.cfg.cluster_tolerance_m) as f32;
-        let mut label = vec![u32::MAX; centroids.len()];
-        let mut next = 0u32;
-        let mut stack = Vec::new();
-        for seed in 0..centroids.len() {
-            if label[seed] != u32::MAX {
-                continue;
-            }
-            label[seed] = next;
-            stack.push(seed);
-            while let Some(q) = stack.pop() {
-                let hits = tree
-                    .query(&centroids[q])
-                    .within::<SquaredEuclidean<f32>>(tol2)
-                    .unsorted()
-                    .execute();
-                for h in hits {
-                    let j = h.item as usize;
-                    if label[j] == u32::MAX {
-                        label[j] = next;
-                        stack.push(j);
-                    }
-                }
-            }
-            next += 1;
-        }
-        let mut members: Vec<Vec<u32>> = vec![Vec::new(); next as usize];
+        let mut members: Vec<Vec<u32>> = vec![Vec::new(); clusters];
         for (&i, &vox) in idx.iter().zip(&point_voxel) {
             members[label[vox as usize] as usize].push(i);
         }
