@@ -90,6 +90,9 @@ pub struct GeometricConfig {
     pub temperature: f64,
     /// Arc distance within which a frame's corner is matched to a joint, metres.
     pub match_tolerance_m: f64,
+    /// Frames whose fits (joint centres, tip) are kept for the lengths; the corner record
+    /// behind the count keeps every frame.
+    pub history_frames: usize,
 }
 
 /// Arm tracking parameters.
@@ -585,6 +588,9 @@ impl Config {
         ] {
             check(v.is_finite() && v > 0.0, || format!("geometric.{k} = {v}: must be > 0"))?;
         }
+        check(g.history_frames >= 1, || {
+            format!("geometric.history_frames = {}: must be >= 1", g.history_frames)
+        })?;
         check(g.joint_corner_prior.iter().all(|v| v.is_finite() && *v >= 1.0), || {
             format!(
                 "geometric.joint_corner_prior = {:?}: both must be >= 1",

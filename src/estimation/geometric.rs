@@ -16,7 +16,6 @@
 //! no evidence every ratio is 1 and the posterior stays uniform.
 
 use std::collections::BinaryHeap;
-use std::num::NonZero;
 
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use nalgebra::{Matrix3, SymmetricEigen, Vector3};
@@ -35,6 +34,8 @@ const MIN_SIGMA_M: f64 = 0.001;
 const CONTACT_GAP_M: f64 = 0.05;
 /// Contacts of two frames closer than this are one place, metres.
 const CONTACT_MERGE_M: f64 = 0.08;
+/// Components this small are searched point by point rather than through a kd-tree.
+const BRUTE_FORCE_POINTS: usize = 32;
 
 /// A joint centre located in one frame.
 #[derive(Debug, Clone, Copy)]
@@ -379,9 +380,9 @@ impl GeometricEstimator {
         let cells = self.cell_of(ev.arc_max) + 1;
         self.grow_cells(cells);
         self.arc_max = self.arc_max.max(ev.arc_max);
-        self.arc_ends.push(ev.arc_max);
+        push_bounded(&mut self.arc_ends, ev.arc_max, self.cfg.history_frames);
         if let Some((s, _)) = fit.tip {
-            self.tip_arcs.push(s);
+            push_bounded(&mut self.tip_arcs, s, self.cfg.history_frames);
         }
         let tol = self.cfg.corner_tolerance_m;
         for c in 0..cells {
@@ -394,7 +395,7 @@ impl GeometricEstimator {
                 self.cells.corners[c] += 1;
             }
         }
-        self.fits.push(fit);
+        push_bounded(&mut self.fits, fit, self.cfg.history_frames);
     }
 }
 
@@ -466,6 +467,16 @@ impl Estimator for GeometricEstimator {
 
     fn reset(&mut self) {
         *self = Self::new(self.cfg.clone(), [self.min_links as usize, self.max_links as usize]);
+    }
+}
+
+/// Appends `x`, dropping the oldest entries beyond `cap`: lengths do not change, so recent
+/// frames measure them as well as all frames would, at a cost that stays flat however
+/// long an arm is watched.
+fn push_bounded<T>(v: &mut Vec<T>, x: T, cap: usize) {
+    v.push(x);
+    if v.len() > cap.max(1) {
+        v.drain(..v.len() - cap.max(1));
     }
 }
 
@@ -721,24 +732,21 @@ fn geodesic_from_base(
     height: &dyn Fn(&P) -> f64,
     base_hint: Option<V>,
 ) -> Option<(Vec<f64>, Vec<V>)> {
-    let tree: ImmutableKdTree<f32, 3> = ImmutableKdTree::new_from_slice(pts).ok()?;
-    let k = NonZero::new(cfg.neighbours + 1)?;
     // Short edges only: links folded back alongside each other must not short-cut the walk.
-    let max_edge2 = (cfg.max_edge_m * cfg.max_edge_m) as f32;
-    let neighbours: Vec<Vec<(u32, f64)>> = pts
-        .iter()
-        .enumerate()
-        .map(|(i, p)| {
-            tree.query(p)
-                .nearest_n::<SquaredEuclidean<f32>>(k)
-                .within(max_edge2)
-                .execute()
-                .into_iter()
-                .filter(|n| n.item as usize != i)
-                .map(|n| (n.item, (n.distance as f64).sqrt()))
-                .collect()
-        })
+    let mut neighbours: Vec<Vec<(u32, f64)>> = crate::spatial::radius_knn(pts, cfg.neighbours, cfg.max_edge_m)
+        .into_iter()
+        .map(|n| n.into_iter().map(|(j, d)| (j, d as f64)).collect())
         .collect();
+    // Nearness is mutual: an edge either way joins two points both ways, so a piece of the
+    // arm is reached as a whole once any of it is.
+    for i in 0..neighbours.len() {
+        for k in 0..neighbours[i].len() {
+            let (j, w) = neighbours[i][k];
+            if !neighbours[j as usize].iter().any(|&(m, _)| m as usize == i) {
+                neighbours[j as usize].push((i as u32, w));
+            }
+        }
+    }
     // Points at the support plane, grouped into contacts. A tip dipping to the plane
     // is a contact too: seeding the walk there as well would merge two fronts, so the
     // walk starts from one contact only, the one nearest where the base has stood.
@@ -766,7 +774,7 @@ fn geodesic_from_base(
         dist[i] = height(&pts[i]).max(0.0);
         heap.push(Entry(dist[i], i as u32));
     }
-    for _ in 0..32 {
+    let walk = |heap: &mut BinaryHeap<Entry>, dist: &mut [f64]| {
         while let Some(Entry(d, i)) = heap.pop() {
             if d > dist[i as usize] {
                 continue;
@@ -779,29 +787,114 @@ fn geodesic_from_base(
                 }
             }
         }
-        // Bridge the unreached point closest to any reached one, then walk on.
-        let mut best: Option<(f64, usize, usize)> = None;
-        let reached: Vec<usize> = (0..pts.len()).filter(|&i| dist[i].is_finite()).collect();
-        if reached.len() == pts.len() {
-            break;
-        }
-        let rpts: Vec<P> = reached.iter().map(|&i| pts[i]).collect();
-        let rtree: ImmutableKdTree<f32, 3> = ImmutableKdTree::new_from_slice(&rpts).ok()?;
-        for (i, p) in pts.iter().enumerate() {
-            if dist[i].is_finite() {
-                continue;
+    };
+    walk(&mut heap, &mut dist);
+    // Pieces split off by occlusion (and stray specks) are the graph's other components.
+    // They join one at a time, nearest first (Prim's order over components), each walked
+    // from the point where it comes closest to what is already reached.
+    let (label, count) = components(&neighbours);
+    let mut members: Vec<Vec<u32>> = vec![Vec::new(); count];
+    for (i, &l) in label.iter().enumerate() {
+        members[l as usize].push(i as u32);
+    }
+    let mut joined: Vec<bool> = members
+        .iter()
+        .map(|m| m.iter().any(|&i| dist[i as usize].is_finite()))
+        .collect();
+    if joined.iter().all(|&j| j) {
+        return Some((dist, contacts));
+    }
+    let trees: Vec<Option<ImmutableKdTree<f32, 3>>> = members
+        .iter()
+        .map(|m| {
+            (m.len() > BRUTE_FORCE_POINTS)
+                .then(|| ImmutableKdTree::new_from_slice(&m.iter().map(|&i| pts[i as usize]).collect::<Vec<P>>()).ok())
+                .flatten()
+        })
+        .collect();
+    // Closest pair (distance, point in a, point in b) between two components.
+    let closest = |a: usize, b: usize| -> Option<(f64, u32, u32)> {
+        let (small, large, flipped) = if members[a].len() <= members[b].len() {
+            (a, b, false)
+        } else {
+            (b, a, true)
+        };
+        let mut best: Option<(f64, u32, u32)> = None;
+        for &i in &members[small] {
+            let p = &pts[i as usize];
+            let (d2, j) = match &trees[large] {
+                Some(t) => {
+                    let n = t.query(p).nearest_one::<SquaredEuclidean<f32>>().execute();
+                    (n.distance, members[large][n.item as usize])
+                }
+                None => members[large]
+                    .iter()
+                    .map(|&j| (dist2(p, &pts[j as usize]), j))
+                    .min_by(|x, y| x.0.total_cmp(&y.0))?,
+            };
+            if best.is_none_or(|b| (d2 as f64) < b.0) {
+                best = Some((d2 as f64, i, j));
             }
-            let n = rtree.query(p).nearest_one::<SquaredEuclidean<f32>>().execute();
-            let d = (n.distance as f64).sqrt();
-            if best.is_none_or(|b| d < b.0) {
-                best = Some((d, i, reached[n.item as usize]));
+        }
+        best.map(|(d2, i, j)| if flipped { (d2.sqrt(), j, i) } else { (d2.sqrt(), i, j) })
+    };
+    // bridge[c]: the best way found so far from the joined part into component c.
+    let mut bridge: Vec<Option<(f64, u32, u32)>> = vec![None; count];
+    let offer = |bridge: &mut Vec<Option<(f64, u32, u32)>>, joined: &[bool], from: usize| {
+        for c in 0..count {
+            if !joined[c]
+                && let Some(b) = closest(from, c)
+                && bridge[c].is_none_or(|x| b.0 < x.0)
+            {
+                bridge[c] = Some(b);
             }
         }
-        let (d, i, from) = best?;
-        dist[i] = dist[from] + d;
-        heap.push(Entry(dist[i], i as u32));
+    };
+    for c in 0..count {
+        if joined[c] {
+            offer(&mut bridge, &joined, c);
+        }
+    }
+    while let Some(c) = (0..count)
+        .filter(|&c| !joined[c] && bridge[c].is_some())
+        .min_by(|&x, &y| {
+            bridge[x]
+                .map_or(f64::INFINITY, |b| b.0)
+                .total_cmp(&bridge[y].map_or(f64::INFINITY, |b| b.0))
+        })
+    {
+        let (d, from, to) = bridge[c]?;
+        joined[c] = true;
+        dist[to as usize] = dist[from as usize] + d;
+        heap.push(Entry(dist[to as usize], to));
+        walk(&mut heap, &mut dist);
+        offer(&mut bridge, &joined, c);
     }
     Some((dist, contacts))
+}
+
+/// Connected components of a symmetric adjacency list: a label per node, and the count.
+fn components(adjacency: &[Vec<(u32, f64)>]) -> (Vec<u32>, usize) {
+    let mut label = vec![u32::MAX; adjacency.len()];
+    let mut next = 0u32;
+    let mut stack = Vec::new();
+    for seed in 0..adjacency.len() {
+        if label[seed] != u32::MAX {
+            continue;
+        }
+        label[seed] = next;
+        stack.push(seed);
+        while let Some(q) = stack.pop() {
+            for &(j, _) in &adjacency[q] {
+                if label[j as usize] == u32::MAX {
+                    label[j as usize] = next;
+                    stack.push(j as usize);
+                }
+            }
+        }
+        next += 1;
+    }
+    (label, next as usize)
 }
 
 /// Min-heap entry for Dijkstra.
@@ -907,6 +1000,10 @@ fn closest_points(a: &Axis, b: &Axis) -> Option<(V, V)> {
     let s = (ab * bw - bb * aw) / den;
     let t = (aa * bw - ab * aw) / den;
     Some((a.point + a.dir * s, b.point + b.dir * t))
+}
+
+fn dist2(a: &P, b: &P) -> f32 {
+    (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)
 }
 
 fn v3(p: &P) -> V {
@@ -1031,6 +1128,59 @@ mod tests {
             // Two 0.4 m links and one of 0.35 m lie between the contacts.
             assert!(at(end) > 1.0, "the far contact is {} m along the arm", at(end));
         }
+    }
+
+    #[test]
+    fn pieces_cut_off_by_occlusion_are_walked_in_order_of_nearness() {
+        let cfg = crate::config::Config::default().geometric;
+        let (mut pts, tip) = arm_touching_the_plane();
+        // An occluder hides 6 cm of the top link (wider than any graph edge), and a stray
+        // speck floats far off: both pieces must still be reached, the near one first.
+        pts.retain(|p| !(p[2] > 0.35 && (0.15..0.21).contains(&p[0])));
+        let speck = [2.0f32, 2.0, 2.0];
+        pts.push(speck);
+        let height = |p: &P| p[2] as f64;
+        let (arc, _) = geodesic_from_base(&cfg, &pts, &height, Some(V::zeros())).unwrap();
+        assert!(arc.iter().all(|a| a.is_finite()), "every piece is reached");
+        let near_tip: Vec<f64> = (0..pts.len())
+            .filter(|&i| (v3(&pts[i]) - tip).norm() < 0.06)
+            .map(|i| arc[i])
+            .collect();
+        let at_tip = median(&near_tip).unwrap();
+        // Two 0.4 m links and one of 0.35 m, the gap bridged by about its width.
+        assert!((1.05..1.35).contains(&at_tip), "arc at the far contact {at_tip}");
+        let at_speck = arc[pts.len() - 1];
+        assert!(
+            at_speck > at_tip,
+            "the far speck joins last, from the nearest reached point: {at_speck}"
+        );
+    }
+
+    #[test]
+    fn the_fits_kept_for_lengths_stay_within_the_history() {
+        let mut cfg = crate::config::Config::default().geometric;
+        cfg.history_frames = 5;
+        let mut est = GeometricEstimator::new(cfg, [2, 6]);
+        let (pts, _) = arm_touching_the_plane();
+        let support = Plane {
+            normal: [0.0, 0.0, 1.0],
+            offset: 0.0,
+        };
+        for index in 0..12 {
+            est.observe(&ArmFrame {
+                index,
+                time_s: index as f64 / 30.0,
+                points: &pts,
+                skeleton: &[],
+                support: Some(support),
+            });
+        }
+        assert_eq!(est.frames, 12);
+        assert_eq!(est.fits.len(), 5, "fits beyond the history are dropped");
+        assert!(est.arc_ends.len() <= 5 && est.tip_arcs.len() <= 5);
+        assert_eq!(est.fits.last().map(|f| f.index), Some(11), "the newest fit is kept");
+        // The corner record behind the count still holds every frame.
+        assert_eq!(est.cells.visible.iter().copied().max(), Some(12));
     }
 
     #[test]
