@@ -733,17 +733,18 @@ fn geodesic_from_base(
     base_hint: Option<V>,
 ) -> Option<(Vec<f64>, Vec<V>)> {
     // Short edges only: links folded back alongside each other must not short-cut the walk.
-    let mut neighbours: Vec<Vec<(u32, f64)>> = crate::spatial::radius_knn(pts, cfg.neighbours, cfg.max_edge_m)
+    let neighbours: Vec<Vec<(u32, f64)>> = crate::spatial::radius_knn(pts, cfg.neighbours, cfg.max_edge_m)
         .into_iter()
         .map(|n| n.into_iter().map(|(j, d)| (j, d as f64)).collect())
         .collect();
-    // Nearness is mutual: an edge either way joins two points both ways, so a piece of the
-    // arm is reached as a whole once any of it is.
+    // The walk follows each point's own nearest neighbours; the mutual graph (an edge
+    // either way) says which points form one piece, and its reverse edges are the short
+    // bridges to points no neighbour list leads to.
+    let mut mutual = neighbours.clone();
     for i in 0..neighbours.len() {
-        for k in 0..neighbours[i].len() {
-            let (j, w) = neighbours[i][k];
+        for &(j, w) in &neighbours[i] {
             if !neighbours[j as usize].iter().any(|&(m, _)| m as usize == i) {
-                neighbours[j as usize].push((i as u32, w));
+                mutual[j as usize].push((i as u32, w));
             }
         }
     }
@@ -774,7 +775,9 @@ fn geodesic_from_base(
         dist[i] = height(&pts[i]).max(0.0);
         heap.push(Entry(dist[i], i as u32));
     }
-    let walk = |heap: &mut BinaryHeap<Entry>, dist: &mut [f64]| {
+    // Each settled point offers its reverse edges to unreached points as bridges.
+    let mut bridges: BinaryHeap<Bridge> = BinaryHeap::new();
+    let walk = |heap: &mut BinaryHeap<Entry>, dist: &mut [f64], bridges: &mut BinaryHeap<Bridge>| {
         while let Some(Entry(d, i)) = heap.pop() {
             if d > dist[i as usize] {
                 continue;
@@ -786,13 +789,41 @@ fn geodesic_from_base(
                     heap.push(Entry(nd, j));
                 }
             }
+            for &(j, w) in &mutual[i as usize] {
+                if dist[j as usize].is_infinite() {
+                    bridges.push(Bridge(w, j, i));
+                }
+            }
         }
     };
-    walk(&mut heap, &mut dist);
+    // The nearest bridge to an unreached point, if any.
+    let next_bridge = |bridges: &mut BinaryHeap<Bridge>, dist: &[f64]| -> Option<Bridge> {
+        while let Some(b) = bridges.peek().copied() {
+            if dist[b.1 as usize].is_infinite() {
+                return Some(b);
+            }
+            bridges.pop();
+        }
+        None
+    };
+    walk(&mut heap, &mut dist, &mut bridges);
+    // Points inside a reached piece that no neighbour list leads to are bridged first,
+    // shortest bridge first, as long as no other piece lies closer.
+    let settle = |heap: &mut BinaryHeap<Entry>, dist: &mut [f64], bridges: &mut BinaryHeap<Bridge>, limit: f64| {
+        while let Some(Bridge(w, to, from)) = next_bridge(bridges, dist) {
+            if w > limit {
+                break;
+            }
+            bridges.pop();
+            dist[to as usize] = dist[from as usize] + w;
+            heap.push(Entry(dist[to as usize], to));
+            walk(heap, dist, bridges);
+        }
+    };
     // Pieces split off by occlusion (and stray specks) are the graph's other components.
     // They join one at a time, nearest first (Prim's order over components), each walked
     // from the point where it comes closest to what is already reached.
-    let (label, count) = components(&neighbours);
+    let (label, count) = components(&mutual);
     let mut members: Vec<Vec<u32>> = vec![Vec::new(); count];
     for (i, &l) in label.iter().enumerate() {
         members[l as usize].push(i as u32);
@@ -802,6 +833,7 @@ fn geodesic_from_base(
         .map(|m| m.iter().any(|&i| dist[i as usize].is_finite()))
         .collect();
     if joined.iter().all(|&j| j) {
+        settle(&mut heap, &mut dist, &mut bridges, f64::INFINITY);
         return Some((dist, contacts));
     }
     let trees: Vec<Option<ImmutableKdTree<f32, 3>>> = members
@@ -855,19 +887,22 @@ fn geodesic_from_base(
             offer(&mut bridge, &joined, c);
         }
     }
-    while let Some(c) = (0..count)
-        .filter(|&c| !joined[c] && bridge[c].is_some())
-        .min_by(|&x, &y| {
-            bridge[x]
-                .map_or(f64::INFINITY, |b| b.0)
-                .total_cmp(&bridge[y].map_or(f64::INFINITY, |b| b.0))
-        })
-    {
+    loop {
+        let next = (0..count)
+            .filter(|&c| !joined[c] && bridge[c].is_some())
+            .min_by(|&x, &y| {
+                bridge[x]
+                    .map_or(f64::INFINITY, |b| b.0)
+                    .total_cmp(&bridge[y].map_or(f64::INFINITY, |b| b.0))
+            });
+        let limit = next.and_then(|c| bridge[c]).map_or(f64::INFINITY, |b| b.0);
+        settle(&mut heap, &mut dist, &mut bridges, limit);
+        let Some(c) = next else { break };
         let (d, from, to) = bridge[c]?;
         joined[c] = true;
         dist[to as usize] = dist[from as usize] + d;
         heap.push(Entry(dist[to as usize], to));
-        walk(&mut heap, &mut dist);
+        walk(&mut heap, &mut dist, &mut bridges);
         offer(&mut bridge, &joined, c);
     }
     Some((dist, contacts))
@@ -895,6 +930,28 @@ fn components(adjacency: &[Vec<(u32, f64)>]) -> (Vec<u32>, usize) {
         next += 1;
     }
     (label, next as usize)
+}
+
+/// Min-heap entry for a bridge: (length, unreached point, reached point).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Bridge(f64, u32, u32);
+
+impl Eq for Bridge {}
+
+impl PartialOrd for Bridge {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+
+impl Ord for Bridge {
+    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+        other
+            .0
+            .total_cmp(&self.0)
+            .then(other.1.cmp(&self.1))
+            .then(other.2.cmp(&self.2))
+    }
 }
 
 /// Min-heap entry for Dijkstra.
