@@ -799,7 +799,7 @@ fn geodesic_from_base(
     // The nearest bridge to an unreached point, if any.
     let next_bridge = |bridges: &mut BinaryHeap<Bridge>, dist: &[f64]| -> Option<Bridge> {
         while let Some(b) = bridges.peek().copied() {
-            if dist[b.1 as usize].is_infinite() {
+            if dist[b.1 as usize].is_infinite() && dist[b.2 as usize].is_finite() {
                 return Some(b);
             }
             bridges.pop();
@@ -807,13 +807,11 @@ fn geodesic_from_base(
         None
     };
     walk(&mut heap, &mut dist, &mut bridges);
-    // Points inside a reached piece that no neighbour list leads to are bridged first,
-    // shortest bridge first, as long as no other piece lies closer.
-    let settle = |heap: &mut BinaryHeap<Entry>, dist: &mut [f64], bridges: &mut BinaryHeap<Bridge>, limit: f64| {
+    // Points inside a reached piece that no neighbour list leads to are bridged shortest
+    // bridge first (each bridge is a reverse edge, shorter than any graph edge can be), so
+    // a whole piece is reached before the next piece joins.
+    let settle = |heap: &mut BinaryHeap<Entry>, dist: &mut [f64], bridges: &mut BinaryHeap<Bridge>| {
         while let Some(Bridge(w, to, from)) = next_bridge(bridges, dist) {
-            if w > limit {
-                break;
-            }
             bridges.pop();
             dist[to as usize] = dist[from as usize] + w;
             heap.push(Entry(dist[to as usize], to));
@@ -833,7 +831,7 @@ fn geodesic_from_base(
         .map(|m| m.iter().any(|&i| dist[i as usize].is_finite()))
         .collect();
     if joined.iter().all(|&j| j) {
-        settle(&mut heap, &mut dist, &mut bridges, f64::INFINITY);
+        settle(&mut heap, &mut dist, &mut bridges);
         return Some((dist, contacts));
     }
     let trees: Vec<Option<ImmutableKdTree<f32, 3>>> = members
@@ -888,6 +886,7 @@ fn geodesic_from_base(
         }
     }
     loop {
+        settle(&mut heap, &mut dist, &mut bridges);
         let next = (0..count)
             .filter(|&c| !joined[c] && bridge[c].is_some())
             .min_by(|&x, &y| {
@@ -895,14 +894,15 @@ fn geodesic_from_base(
                     .map_or(f64::INFINITY, |b| b.0)
                     .total_cmp(&bridge[y].map_or(f64::INFINITY, |b| b.0))
             });
-        let limit = next.and_then(|c| bridge[c]).map_or(f64::INFINITY, |b| b.0);
-        settle(&mut heap, &mut dist, &mut bridges, limit);
         let Some(c) = next else { break };
         let (d, from, to) = bridge[c]?;
         joined[c] = true;
-        dist[to as usize] = dist[from as usize] + d;
-        heap.push(Entry(dist[to as usize], to));
-        walk(&mut heap, &mut dist, &mut bridges);
+        // Every joined piece is reached whole by now, so the bridge starts from a reached point.
+        if dist[from as usize].is_finite() {
+            dist[to as usize] = dist[from as usize] + d;
+            heap.push(Entry(dist[to as usize], to));
+            walk(&mut heap, &mut dist, &mut bridges);
+        }
         offer(&mut bridge, &joined, c);
     }
     Some((dist, contacts))
