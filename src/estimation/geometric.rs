@@ -725,7 +725,7 @@ fn fit_frame(
 /// Geodesic distance of every point from the base over a k-nearest-neighbour graph
 /// (infinite where unreachable), and the centres of every contact with the support plane;
 /// the walk starts from the contact nearest `base_hint` (the largest without one), and
-/// pieces split off by occlusion are bridged to the nearest reached point.
+/// pieces split off by occlusion join nearest first, each walked from its closest point.
 fn geodesic_from_base(
     cfg: &GeometricConfig,
     pts: &[P],
