@@ -808,8 +808,8 @@ fn geodesic_from_base(
     };
     walk(&mut heap, &mut dist, &mut bridges);
     // Points inside a reached piece that no neighbour list leads to are bridged shortest
-    // bridge first (each bridge is a reverse edge, shorter than any graph edge can be), so
-    // a whole piece is reached before the next piece joins.
+    // bridge first (each bridge is a reverse edge of the graph, no longer than max_edge_m),
+    // so a whole piece is reached before the next piece joins.
     let settle = |heap: &mut BinaryHeap<Entry>, dist: &mut [f64], bridges: &mut BinaryHeap<Bridge>| {
         while let Some(Bridge(w, to, from)) = next_bridge(bridges, dist) {
             bridges.pop();
