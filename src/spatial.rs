@@ -12,23 +12,33 @@ pub fn euclidean_labels(points: &[[f32; 3]], tolerance_m: f64) -> Option<(Vec<u3
     }
     let tree = ImmutableKdTree::<f32, 3>::new_from_slice(points).ok()?;
     let tol2 = (tolerance_m * tolerance_m) as f32;
-    let mut label = vec![u32::MAX; points.len()];
+    Some(flood_labels(points.len(), |q, near| {
+        let hits = tree
+            .query(&points[q])
+            .within::<SquaredEuclidean<f32>>(tol2)
+            .unsorted()
+            .execute();
+        near.extend(hits.iter().map(|h| h.item as usize));
+    }))
+}
+
+/// Connected components by flood fill over `n` nodes, where `neighbours(i, out)` appends
+/// the nodes joined to `i`: a label per node, from 0 in order of each component's first
+/// node, and the count.
+pub fn flood_labels(n: usize, mut neighbours: impl FnMut(usize, &mut Vec<usize>)) -> (Vec<u32>, usize) {
+    let mut label = vec![u32::MAX; n];
     let mut next = 0u32;
-    let mut stack = Vec::new();
-    for seed in 0..points.len() {
+    let (mut stack, mut near) = (Vec::new(), Vec::new());
+    for seed in 0..n {
         if label[seed] != u32::MAX {
             continue;
         }
         label[seed] = next;
         stack.push(seed);
         while let Some(q) = stack.pop() {
-            let hits = tree
-                .query(&points[q])
-                .within::<SquaredEuclidean<f32>>(tol2)
-                .unsorted()
-                .execute();
-            for h in hits {
-                let j = h.item as usize;
+            near.clear();
+            neighbours(q, &mut near);
+            for &j in &near {
                 if label[j] == u32::MAX {
                     label[j] = next;
                     stack.push(j);
@@ -37,7 +47,7 @@ pub fn euclidean_labels(points: &[[f32; 3]], tolerance_m: f64) -> Option<(Vec<u3
         }
         next += 1;
     }
-    Some((label, next as usize))
+    (label, next as usize)
 }
 
 /// The `k` nearest neighbours of every point within `radius_m` (itself excluded), nearest

@@ -773,12 +773,12 @@ fn geodesic_from_base(
     let mut heap = BinaryHeap::new();
     for &i in &chosen.1 {
         dist[i] = height(&pts[i]).max(0.0);
-        heap.push(Entry(dist[i], i as u32));
+        heap.push(Least(dist[i], i as u32));
     }
     // Each settled point offers its reverse edges to unreached points as bridges.
     let mut bridges: BinaryHeap<Bridge> = BinaryHeap::new();
     let walk = |heap: &mut BinaryHeap<Entry>, dist: &mut [f64], bridges: &mut BinaryHeap<Bridge>| {
-        while let Some(Entry(d, i)) = heap.pop() {
+        while let Some(Least(d, i)) = heap.pop() {
             if d > dist[i as usize] {
                 continue;
             }
@@ -786,12 +786,12 @@ fn geodesic_from_base(
                 let nd = d + w;
                 if nd < dist[j as usize] {
                     dist[j as usize] = nd;
-                    heap.push(Entry(nd, j));
+                    heap.push(Least(nd, j));
                 }
             }
             for &(j, w) in &mutual[i as usize] {
                 if dist[j as usize].is_infinite() {
-                    bridges.push(Bridge(w, j, i));
+                    bridges.push(Least(w, (j, i)));
                 }
             }
         }
@@ -799,7 +799,8 @@ fn geodesic_from_base(
     // The nearest bridge to an unreached point, if any.
     let next_bridge = |bridges: &mut BinaryHeap<Bridge>, dist: &[f64]| -> Option<Bridge> {
         while let Some(b) = bridges.peek().copied() {
-            if dist[b.1 as usize].is_infinite() && dist[b.2 as usize].is_finite() {
+            let (to, from) = b.1;
+            if dist[to as usize].is_infinite() && dist[from as usize].is_finite() {
                 return Some(b);
             }
             bridges.pop();
@@ -811,17 +812,19 @@ fn geodesic_from_base(
     // bridge first (each bridge is a reverse edge of the graph, no longer than max_edge_m),
     // so a whole piece is reached before the next piece joins.
     let settle = |heap: &mut BinaryHeap<Entry>, dist: &mut [f64], bridges: &mut BinaryHeap<Bridge>| {
-        while let Some(Bridge(w, to, from)) = next_bridge(bridges, dist) {
+        while let Some(Least(w, (to, from))) = next_bridge(bridges, dist) {
             bridges.pop();
             dist[to as usize] = dist[from as usize] + w;
-            heap.push(Entry(dist[to as usize], to));
+            heap.push(Least(dist[to as usize], to));
             walk(heap, dist, bridges);
         }
     };
     // Pieces split off by occlusion (and stray specks) are the graph's other components.
     // They join one at a time, nearest first (Prim's order over components), each walked
     // from the point where it comes closest to what is already reached.
-    let (label, count) = components(&mutual);
+    let (label, count) = crate::spatial::flood_labels(mutual.len(), |q, near| {
+        near.extend(mutual[q].iter().map(|&(j, _)| j as usize));
+    });
     let mut members: Vec<Vec<u32>> = vec![Vec::new(); count];
     for (i, &l) in label.iter().enumerate() {
         members[l as usize].push(i as u32);
@@ -900,7 +903,7 @@ fn geodesic_from_base(
         // Every joined piece is reached whole by now, so the bridge starts from a reached point.
         if dist[from as usize].is_finite() {
             dist[to as usize] = dist[from as usize] + d;
-            heap.push(Entry(dist[to as usize], to));
+            heap.push(Least(dist[to as usize], to));
             walk(&mut heap, &mut dist, &mut bridges);
         }
         offer(&mut bridge, &joined, c);
@@ -908,65 +911,25 @@ fn geodesic_from_base(
     Some((dist, contacts))
 }
 
-/// Connected components of a symmetric adjacency list: a label per node, and the count.
-fn components(adjacency: &[Vec<(u32, f64)>]) -> (Vec<u32>, usize) {
-    let mut label = vec![u32::MAX; adjacency.len()];
-    let mut next = 0u32;
-    let mut stack = Vec::new();
-    for seed in 0..adjacency.len() {
-        if label[seed] != u32::MAX {
-            continue;
-        }
-        label[seed] = next;
-        stack.push(seed);
-        while let Some(q) = stack.pop() {
-            for &(j, _) in &adjacency[q] {
-                if label[j as usize] == u32::MAX {
-                    label[j as usize] = next;
-                    stack.push(j as usize);
-                }
-            }
-        }
-        next += 1;
-    }
-    (label, next as usize)
-}
-
-/// Min-heap entry for a bridge: (length, unreached point, reached point).
+/// Min-heap entry: a distance and what it leads to; the smallest distance pops first,
+/// ties to the smallest item, so the walk does not depend on push order.
 #[derive(Debug, Clone, Copy, PartialEq)]
-struct Bridge(f64, u32, u32);
+struct Least<T>(f64, T);
 
-impl Eq for Bridge {}
+/// Dijkstra's frontier: (distance, point).
+type Entry = Least<u32>;
+/// A bridge: (length, (unreached point, reached point)).
+type Bridge = Least<(u32, u32)>;
 
-impl PartialOrd for Bridge {
+impl<T: Ord> Eq for Least<T> {}
+
+impl<T: Ord> PartialOrd for Least<T> {
     fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
         Some(self.cmp(other))
     }
 }
 
-impl Ord for Bridge {
-    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
-        other
-            .0
-            .total_cmp(&self.0)
-            .then(other.1.cmp(&self.1))
-            .then(other.2.cmp(&self.2))
-    }
-}
-
-/// Min-heap entry for Dijkstra.
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct Entry(f64, u32);
-
-impl Eq for Entry {}
-
-impl PartialOrd for Entry {
-    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
-        Some(self.cmp(other))
-    }
-}
-
-impl Ord for Entry {
+impl<T: Ord> Ord for Least<T> {
     fn cmp(&self, other: &Self) -> std::cmp::Ordering {
         other.0.total_cmp(&self.0).then(other.1.cmp(&self.1))
     }
