@@ -737,14 +737,14 @@ fn geodesic_from_base(
         .into_iter()
         .map(|n| n.into_iter().map(|(j, d)| (j, d as f64)).collect())
         .collect();
-    // The walk follows each point's own nearest neighbours; the mutual graph (an edge
-    // either way) says which points form one piece, and its reverse edges are the short
-    // bridges to points no neighbour list leads to.
-    let mut mutual = neighbours.clone();
+    // The walk follows each point's own nearest neighbours. The edges only the other end
+    // lists are the short bridges to points no neighbour list leads to; with them the
+    // graph is mutual (an edge either way), which says which points form one piece.
+    let mut reverse: Vec<Vec<(u32, f64)>> = vec![Vec::new(); neighbours.len()];
     for i in 0..neighbours.len() {
         for &(j, w) in &neighbours[i] {
             if !neighbours[j as usize].iter().any(|&(m, _)| m as usize == i) {
-                mutual[j as usize].push((i as u32, w));
+                reverse[j as usize].push((i as u32, w));
             }
         }
     }
@@ -789,7 +789,7 @@ fn geodesic_from_base(
                     heap.push(Least(nd, j));
                 }
             }
-            for &(j, w) in &mutual[i as usize] {
+            for &(j, w) in &reverse[i as usize] {
                 if dist[j as usize].is_infinite() {
                     bridges.push(Least(w, (j, i)));
                 }
@@ -822,8 +822,8 @@ fn geodesic_from_base(
     // Pieces split off by occlusion (and stray specks) are the graph's other components.
     // They join one at a time, nearest first (Prim's order over components), each walked
     // from the point where it comes closest to what is already reached.
-    let (label, count) = crate::spatial::flood_labels(mutual.len(), |q, near| {
-        near.extend(mutual[q].iter().map(|&(j, _)| j as usize));
+    let (label, count) = crate::spatial::flood_labels(neighbours.len(), |q, near| {
+        near.extend(neighbours[q].iter().chain(&reverse[q]).map(|&(j, _)| j as usize));
     });
     let mut members: Vec<Vec<u32>> = vec![Vec::new(); count];
     for (i, &l) in label.iter().enumerate() {
