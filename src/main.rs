@@ -56,6 +56,10 @@ enum Command {
         /// Write the paper's figures (SVG) into this directory.
         #[arg(long)]
         plots: Option<PathBuf>,
+        /// Write every sequence's outcome under every spec to this JSON file
+        /// (schema `morph.eval.outcomes`, docs/eval.md).
+        #[arg(long)]
+        outcomes: Option<PathBuf>,
     },
     /// Train a learned estimator (the paper's LSTM models) on a corpus directory.
     #[cfg(feature = "learned")]
@@ -270,6 +274,13 @@ fn parse_pose(text: &str) -> Result<nalgebra::Isometry3<f64>> {
     Ok(record.to_isometry()?)
 }
 
+/// Where `morph eval` sends its results besides the table.
+struct EvalOutputs {
+    json: bool,
+    plots: Option<PathBuf>,
+    outcomes: Option<PathBuf>,
+}
+
 /// `morph eval`: builds the specs, runs the evaluation, prints and plots it.
 fn run_eval(
     cfg: &Config,
@@ -277,9 +288,9 @@ fn run_eval(
     names: &[String],
     models: Option<PathBuf>,
     limit: Option<usize>,
-    json: bool,
-    plots: Option<PathBuf>,
+    out: EvalOutputs,
 ) -> Result<ExitCode> {
+    let EvalOutputs { json, plots, outcomes } = out;
     let specs = morph::eval::estimator_specs(names, models.as_deref(), cfg)?;
     let opts = morph::eval::EvalOptions { corpus, limit };
     let promised = corpus::Manifest::read(&opts.corpus).map_or(0, |m| m.sequences);
@@ -295,6 +306,15 @@ fn run_eval(
     if let Some(dir) = plots {
         let files = morph::eval::plots::write_plots(&report, &dir)?;
         eprintln!("{} plots written to {}", files.len(), dir.display());
+    }
+    if let Some(path) = outcomes {
+        let doc = morph::eval::outcomes::OutcomesDocument::from_report(&report);
+        morph::store::write_atomic(&path, doc.to_json()?.as_bytes())?;
+        eprintln!(
+            "{} sequence outcomes written to {}",
+            doc.sequences.len(),
+            path.display()
+        );
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -477,10 +497,12 @@ fn run(cli: Cli) -> Result<ExitCode> {
             limit,
             json,
             plots,
+            outcomes,
         } => {
             let estimators =
                 estimators.unwrap_or_else(|| morph::eval::DEFAULT_SPECS.iter().map(|s| s.to_string()).collect());
-            run_eval(&cfg, corpus, &estimators, models, limit, json, plots)
+            let out = EvalOutputs { json, plots, outcomes };
+            run_eval(&cfg, corpus, &estimators, models, limit, out)
         }
         #[cfg(feature = "learned")]
         Command::Train {

@@ -164,3 +164,68 @@ fn library_report_matches_sequence_order_and_table_names_each_spec() {
     assert!(t.contains("skeleton-span+skeleton-span"), "{t}");
     assert!(eval::estimator_specs(&["nonesuch".into()], None, &cfg).is_err());
 }
+
+#[test]
+fn outcomes_file_lists_every_sequence_beside_its_truth_and_agrees_with_the_report() {
+    let cfg = Config::default();
+    let dir = tempfile::tempdir().unwrap();
+    make_corpus(&cfg, dir.path(), 8, 20, 23);
+    let out = tempfile::tempdir().unwrap();
+    let run = |file: &Path| {
+        let o = Command::new(env!("CARGO_BIN_EXE_morph"))
+            .arg("eval")
+            .arg("--corpus")
+            .arg(dir.path())
+            .arg("--estimators")
+            .arg("skeleton-span,skeleton-span+skeleton-span")
+            .arg("--json")
+            .arg("--outcomes")
+            .arg(file)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        let text = std::fs::read_to_string(file).unwrap();
+        (report, text)
+    };
+    let (a, b) = (out.path().join("a.json"), out.path().join("b.json"));
+    let (report, text) = run(&a);
+    let doc = eval::outcomes::OutcomesDocument::from_json(&text).unwrap();
+    assert_eq!(doc.corpus_seed, 23);
+    assert_eq!(doc.specs, ["skeleton-span", "skeleton-span+skeleton-span"]);
+    let records = eval::read_sequences(dir.path(), None).unwrap();
+    assert_eq!(doc.sequences.len(), records.len());
+    for (row, rec) in doc.sequences.iter().zip(&records) {
+        assert_eq!(row.id, rec.id);
+        assert_eq!(row.true_count as usize, rec.link_count());
+        assert_eq!(row.true_lengths_m.len(), rec.link_count());
+        for e in &row.estimates {
+            assert!((2..=6).contains(&e.map_count), "{e:?}");
+            assert!(
+                (0.0..=1.0).contains(&e.p_true) && e.p_true <= e.map_probability + 1e-12,
+                "{e:?}"
+            );
+        }
+    }
+    // The rows add up to the report's accuracy, spec by spec.
+    for (k, name) in doc.specs.iter().enumerate() {
+        let right = doc
+            .sequences
+            .iter()
+            .filter(|r| r.estimates[k].map_count == r.true_count)
+            .count();
+        let acc = report[name.as_str()]["link_count_accuracy"].as_f64().unwrap();
+        assert!(
+            (right as f64 / doc.sequences.len() as f64 - acc).abs() < 1e-12,
+            "{name}"
+        );
+    }
+    // Written whole (no temporary left beside it) and the same on a second run.
+    let (_, again) = run(&b);
+    assert_eq!(text, again);
+    let names: Vec<_> = std::fs::read_dir(out.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(names.len(), 2, "{names:?}");
+}

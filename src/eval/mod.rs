@@ -12,6 +12,7 @@
 //! recorder fed it, and the support plane is the world's z = 0 plane in the camera frame.
 
 pub mod metrics;
+pub mod outcomes;
 pub mod plots;
 pub mod reference;
 
@@ -549,7 +550,8 @@ pub struct EvalReport {
     /// Metrics per spec, keyed by spec name (flattened next to `corpus` in JSON).
     #[serde(flatten)]
     pub estimators: BTreeMap<String, SpecMetrics>,
-    /// Per spec, every sequence's outcome in sequence order (not serialised).
+    /// Per spec, every sequence's outcome in sequence order (not serialised here; see
+    /// [`outcomes::OutcomesDocument`]).
     #[serde(skip)]
     pub outcomes: BTreeMap<String, Vec<SequenceOutcome>>,
     /// Spec names in the order given.

@@ -1,0 +1,189 @@
+//! Per-sequence outcomes of an evaluation (`morph eval --outcomes FILE`): what each spec
+//! believed about each sequence, beside the truth, so that errors can be looked up one
+//! sequence at a time rather than only as totals. Schema in docs/eval.md.
+
+use serde::{Deserialize, Serialize};
+
+use super::metrics::frames_to_confident;
+use super::{CONFIDENT, EvalReport};
+use crate::error::{Error, Result};
+
+/// Schema name of the outcomes document.
+pub const SCHEMA: &str = "morph.eval.outcomes";
+/// Version of the outcomes document's layout.
+pub const VERSION: u32 = 1;
+
+/// Every sequence's outcome under every spec.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OutcomesDocument {
+    /// Always [`SCHEMA`].
+    pub schema: String,
+    /// Always [`VERSION`] for documents this build writes.
+    pub version: u32,
+    /// Seed of the corpus evaluated.
+    pub corpus_seed: u64,
+    /// Spec names, in the order each sequence's `estimates` lists them.
+    pub specs: Vec<String>,
+    /// One row per sequence, in sequence order.
+    pub sequences: Vec<SequenceRow>,
+}
+
+/// One sequence: its truth and what each spec made of it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SequenceRow {
+    /// Sequence id within the corpus.
+    pub id: u64,
+    /// True number of links.
+    pub true_count: u32,
+    /// True link lengths, metres, base first.
+    pub true_lengths_m: Vec<f64>,
+    /// Whether every joint was observable (the corpus's flags).
+    pub fully_observable: bool,
+    /// Per spec, in the order of the document's `specs`.
+    pub estimates: Vec<RowEstimate>,
+}
+
+/// One spec's final belief about one sequence.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RowEstimate {
+    /// Most probable number of links.
+    pub map_count: u32,
+    /// Its posterior probability.
+    pub map_probability: f64,
+    /// Posterior probability of the true count after the last frame.
+    pub p_true: f64,
+    /// First frame (counting from 1) after which the true count's posterior passed 0.95;
+    /// `null` when it never did.
+    pub frames_to_confident: Option<usize>,
+    /// Link lengths of the most probable hypothesis, metres; empty when it carries none.
+    pub link_lengths_m: Vec<f64>,
+}
+
+impl OutcomesDocument {
+    /// The outcomes of `report`, sequence by sequence.
+    pub fn from_report(report: &EvalReport) -> Self {
+        let per_spec: Vec<_> = report.order.iter().filter_map(|n| report.outcomes.get(n)).collect();
+        let first = per_spec.first().map_or(&[][..], |o| o.as_slice());
+        let sequences = first
+            .iter()
+            .enumerate()
+            .map(|(i, o)| SequenceRow {
+                id: o.id,
+                true_count: o.true_count,
+                true_lengths_m: o.true_lengths.clone(),
+                fully_observable: o.fully_observable,
+                estimates: per_spec
+                    .iter()
+                    .filter_map(|outcomes| outcomes.get(i))
+                    .map(|s| {
+                        let (map_count, map_probability) = s.belief.map_count();
+                        RowEstimate {
+                            map_count,
+                            map_probability,
+                            p_true: s.p_true.last().copied().unwrap_or(0.0),
+                            frames_to_confident: frames_to_confident(&s.p_true, CONFIDENT),
+                            link_lengths_m: s.belief.map_hypothesis().links.iter().map(|l| l.length_m).collect(),
+                        }
+                    })
+                    .collect(),
+            })
+            .collect();
+        Self {
+            schema: SCHEMA.into(),
+            version: VERSION,
+            corpus_seed: report.corpus.seed,
+            specs: report.order.clone(),
+            sequences,
+        }
+    }
+
+    /// Pretty JSON, as `morph eval --outcomes` writes it.
+    pub fn to_json(&self) -> Result<String> {
+        serde_json::to_string_pretty(self).map_err(|e| outcomes_err(format!("cannot encode: {e}")))
+    }
+
+    /// Reads a document back, refusing another schema, another version, or rows whose
+    /// estimates do not match the spec list.
+    pub fn from_json(text: &str) -> Result<Self> {
+        let doc: Self =
+            serde_json::from_str(text).map_err(|e| outcomes_err(format!("not an outcomes document: {e}")))?;
+        if doc.schema != SCHEMA {
+            return Err(outcomes_err(format!("schema is {:?}, expected {SCHEMA:?}", doc.schema)));
+        }
+        if doc.version != VERSION {
+            return Err(outcomes_err(format!(
+                "version {} is not the supported {VERSION}",
+                doc.version
+            )));
+        }
+        if let Some(row) = doc.sequences.iter().find(|r| r.estimates.len() != doc.specs.len()) {
+            return Err(outcomes_err(format!(
+                "sequence {} has {} estimates for {} specs",
+                row.id,
+                row.estimates.len(),
+                doc.specs.len()
+            )));
+        }
+        Ok(doc)
+    }
+}
+
+fn outcomes_err(reason: String) -> Error {
+    Error::Format {
+        format: "eval outcomes",
+        reason,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn doc() -> OutcomesDocument {
+        OutcomesDocument {
+            schema: SCHEMA.into(),
+            version: VERSION,
+            corpus_seed: 9001,
+            specs: vec!["geometric".into()],
+            sequences: vec![SequenceRow {
+                id: 3,
+                true_count: 3,
+                true_lengths_m: vec![0.3, 0.25, 0.4],
+                fully_observable: true,
+                estimates: vec![RowEstimate {
+                    map_count: 3,
+                    map_probability: 0.875,
+                    p_true: 0.875,
+                    frames_to_confident: None,
+                    link_lengths_m: vec![0.31, 0.24, 0.41],
+                }],
+            }],
+        }
+    }
+
+    #[test]
+    fn round_trips_through_json() {
+        let d = doc();
+        assert_eq!(OutcomesDocument::from_json(&d.to_json().unwrap()).unwrap(), d);
+    }
+
+    #[test]
+    fn garbage_another_schema_or_version_and_ragged_rows_are_refused() {
+        let err = |text: &str| OutcomesDocument::from_json(text).unwrap_err().to_string();
+        assert!(err("{\"schema\": 1").contains("not an outcomes document"));
+        let mut d = doc();
+        d.schema = "morph.corpus.manifest".into();
+        assert!(err(&d.to_json().unwrap()).contains("schema is \"morph.corpus.manifest\""));
+        let mut d = doc();
+        d.version = 2;
+        assert!(err(&d.to_json().unwrap()).contains("version 2"));
+        let mut d = doc();
+        d.specs.push("pipeline".into());
+        assert!(err(&d.to_json().unwrap()).contains("sequence 3 has 1 estimates for 2 specs"));
+        let text = doc().to_json().unwrap().replace("\"corpus_seed\"", "\"seed\"");
+        assert!(err(&text).contains("unknown field"));
+    }
+}
