@@ -308,7 +308,7 @@ fn run_eval(
         eprintln!("{} plots written to {}", files.len(), dir.display());
     }
     if let Some(path) = outcomes {
-        let doc = morph::eval::outcomes::OutcomesDocument::from_report(&report);
+        let doc = morph::eval::outcomes::OutcomesDocument::from_report(&report)?;
         morph::store::write_atomic(&path, doc.to_json()?.as_bytes())?;
         eprintln!(
             "{} sequence outcomes written to {}",

@@ -207,6 +207,24 @@ fn outcomes_file_lists_every_sequence_beside_its_truth_and_agrees_with_the_repor
             );
         }
     }
+    // Each column is its own spec's: the library's outcomes, run in-process, agree row by
+    // row, and the two specs (one estimator fused once or twice) differ somewhere.
+    let opts = EvalOptions {
+        corpus: dir.path().to_path_buf(),
+        limit: None,
+    };
+    let lib = eval::evaluate(&cfg, &opts, &specs(&cfg), &|_| {}).unwrap();
+    for (k, name) in doc.specs.iter().enumerate() {
+        for (row, o) in doc.sequences.iter().zip(&lib.outcomes[name.as_str()]) {
+            assert_eq!(row.estimates[k].map_probability, o.belief.map_count().1, "{name}");
+            assert_eq!(Some(row.estimates[k].p_true), o.p_true.last().copied(), "{name}");
+        }
+    }
+    assert!(
+        doc.sequences
+            .iter()
+            .any(|r| r.estimates[0].map_probability != r.estimates[1].map_probability)
+    );
     // The rows add up to the report's accuracy, spec by spec.
     for (k, name) in doc.specs.iter().enumerate() {
         let right = doc

@@ -53,20 +53,39 @@ pub struct RowEstimate {
     pub map_count: u32,
     /// Its posterior probability.
     pub map_probability: f64,
-    /// Posterior probability of the true count after the last frame.
+    /// Posterior probability of the true count after the last frame (0 for a sequence
+    /// without frames).
     pub p_true: f64,
-    /// First frame (counting from 1) after which the true count's posterior passed 0.95;
-    /// `null` when it never did.
+    /// First frame (counting from 1) after which the true count's posterior reached
+    /// [`CONFIDENT`]; `null` when it never did.
     pub frames_to_confident: Option<usize>,
     /// Link lengths of the most probable hypothesis, metres; empty when it carries none.
     pub link_lengths_m: Vec<f64>,
 }
 
 impl OutcomesDocument {
-    /// The outcomes of `report`, sequence by sequence.
-    pub fn from_report(report: &EvalReport) -> Self {
-        let per_spec: Vec<_> = report.order.iter().filter_map(|n| report.outcomes.get(n)).collect();
+    /// The outcomes of `report`, sequence by sequence; an error when a spec's outcomes are
+    /// missing or do not cover the same sequences as the first spec's.
+    pub fn from_report(report: &EvalReport) -> Result<Self> {
+        let per_spec = report
+            .order
+            .iter()
+            .map(|n| {
+                report
+                    .outcomes
+                    .get(n)
+                    .ok_or_else(|| outcomes_err(format!("the report holds no outcomes for spec {n:?}")))
+            })
+            .collect::<Result<Vec<_>>>()?;
         let first = per_spec.first().map_or(&[][..], |o| o.as_slice());
+        if let Some((k, o)) = per_spec.iter().enumerate().find(|(_, o)| o.len() != first.len()) {
+            return Err(outcomes_err(format!(
+                "spec {:?} has {} outcomes, the first spec {}",
+                report.order[k],
+                o.len(),
+                first.len()
+            )));
+        }
         let sequences = first
             .iter()
             .enumerate()
@@ -77,8 +96,8 @@ impl OutcomesDocument {
                 fully_observable: o.fully_observable,
                 estimates: per_spec
                     .iter()
-                    .filter_map(|outcomes| outcomes.get(i))
-                    .map(|s| {
+                    .map(|outcomes| {
+                        let s = &outcomes[i];
                         let (map_count, map_probability) = s.belief.map_count();
                         RowEstimate {
                             map_count,
@@ -91,13 +110,13 @@ impl OutcomesDocument {
                     .collect(),
             })
             .collect();
-        Self {
+        Ok(Self {
             schema: SCHEMA.into(),
             version: VERSION,
             corpus_seed: report.corpus.seed,
             specs: report.order.clone(),
             sequences,
-        }
+        })
     }
 
     /// Pretty JSON, as `morph eval --outcomes` writes it.
