@@ -738,8 +738,9 @@ fn geodesic_from_base(
         .map(|n| n.into_iter().map(|(j, d)| (j, d as f64)).collect())
         .collect();
     // The walk follows each point's own nearest neighbours. The edges only the other end
-    // lists are the short bridges to points no neighbour list leads to; with them the
-    // graph is mutual (an edge either way), which says which points form one piece.
+    // lists are short bridges, taken to points the walk has not reached; with them the
+    // graph is symmetric (the union of both directions), which says which points form one
+    // piece.
     let mut reverse: Vec<Vec<(u32, f64)>> = vec![Vec::new(); neighbours.len()];
     for i in 0..neighbours.len() {
         for &(j, w) in &neighbours[i] {
