@@ -1,6 +1,6 @@
 //! The `morph` command line: a thin shell over the library.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::{Context, Result};
@@ -291,6 +291,23 @@ fn run_eval(
     out: EvalOutputs,
 ) -> Result<ExitCode> {
     let EvalOutputs { json, plots, outcomes } = out;
+    // A file that cannot be written should say so before the evaluation, not after it.
+    if let Some(path) = &outcomes {
+        let dir = path
+            .parent()
+            .filter(|d| !d.as_os_str().is_empty())
+            .unwrap_or(Path::new("."));
+        anyhow::ensure!(
+            dir.is_dir() && !path.is_dir(),
+            "--outcomes {}: {}",
+            path.display(),
+            if path.is_dir() {
+                "is a directory"
+            } else {
+                "its directory does not exist"
+            }
+        );
+    }
     let specs = morph::eval::estimator_specs(names, models.as_deref(), cfg)?;
     let opts = morph::eval::EvalOptions { corpus, limit };
     let promised = corpus::Manifest::read(&opts.corpus).map_or(0, |m| m.sequences);

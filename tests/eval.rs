@@ -238,6 +238,25 @@ fn outcomes_file_lists_every_sequence_beside_its_truth_and_agrees_with_the_repor
             "{name}"
         );
     }
+    // A path that cannot be written is refused before the evaluation runs, naming it.
+    let missing = out.path().join("no-such-dir").join("x.json");
+    for (path, says) in [
+        (&missing, "its directory does not exist"),
+        (&out.path().to_path_buf(), "is a directory"),
+    ] {
+        let o = Command::new(env!("CARGO_BIN_EXE_morph"))
+            .args(["eval", "--estimators", "skeleton-span", "--corpus"])
+            .arg(dir.path())
+            .arg("--outcomes")
+            .arg(path)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            !o.status.success() && err.contains(says) && err.contains(&*path.to_string_lossy()),
+            "{err}"
+        );
+    }
     // Written whole (no temporary left beside it) and the same on a second run.
     let (_, again) = run(&b);
     assert_eq!(text, again);
