@@ -83,8 +83,7 @@ pub fn radius_knn(points: &[[f32; 3]], k: usize, radius_m: f64) -> Vec<Vec<(u32,
             let p = &points[i as usize];
             near.clear();
             for &j in &candidates {
-                let q = &points[j as usize];
-                let d2 = (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2);
+                let d2 = dist2(p, &points[j as usize]);
                 if j != i && d2 <= r2 {
                     near.push((d2, j));
                 }
@@ -98,6 +97,11 @@ pub fn radius_knn(points: &[[f32; 3]], k: usize, radius_m: f64) -> Vec<Vec<(u32,
         }
     }
     out
+}
+
+/// Squared distance between two points.
+pub fn dist2(a: &[f32; 3], b: &[f32; 3]) -> f32 {
+    (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)
 }
 
 /// One word per grid cell (21 bits an axis: ±10 km at 1 cm), hashed as one.
@@ -127,12 +131,7 @@ mod tests {
                 .iter()
                 .enumerate()
                 .filter(|&(j, _)| j != i)
-                .map(|(j, q)| {
-                    (
-                        (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2),
-                        j as u32,
-                    )
-                })
+                .map(|(j, q)| (dist2(p, q), j as u32))
                 .filter(|&(d2, _)| d2 <= (r * r) as f32)
                 .collect();
             want.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));

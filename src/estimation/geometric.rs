@@ -474,9 +474,10 @@ impl Estimator for GeometricEstimator {
 /// frames measure them as well as all frames would, at a cost that stays flat however
 /// long an arm is watched.
 fn push_bounded<T>(v: &mut Vec<T>, x: T, cap: usize) {
+    let cap = cap.max(1);
     v.push(x);
-    if v.len() > cap.max(1) {
-        v.drain(..v.len() - cap.max(1));
+    if v.len() > cap {
+        v.drain(..v.len() - cap);
     }
 }
 
@@ -863,7 +864,7 @@ fn geodesic_from_base(
                 }
                 None => members[large]
                     .iter()
-                    .map(|&j| (dist2(p, &pts[j as usize]), j))
+                    .map(|&j| (crate::spatial::dist2(p, &pts[j as usize]), j))
                     .min_by(|x, y| x.0.total_cmp(&y.0))?,
             };
             if best.is_none_or(|b| (d2 as f64) < b.0) {
@@ -892,14 +893,10 @@ fn geodesic_from_base(
     loop {
         settle(&mut heap, &mut dist, &mut bridges);
         let next = (0..count)
-            .filter(|&c| !joined[c] && bridge[c].is_some())
-            .min_by(|&x, &y| {
-                bridge[x]
-                    .map_or(f64::INFINITY, |b| b.0)
-                    .total_cmp(&bridge[y].map_or(f64::INFINITY, |b| b.0))
-            });
-        let Some(c) = next else { break };
-        let (d, from, to) = bridge[c]?;
+            .filter(|&c| !joined[c])
+            .filter_map(|c| bridge[c].map(|b| (c, b)))
+            .min_by(|x, y| x.1.0.total_cmp(&y.1.0));
+        let Some((c, (d, from, to))) = next else { break };
         joined[c] = true;
         // Every joined piece is reached whole by now, so the bridge starts from a reached point.
         if dist[from as usize].is_finite() {
@@ -1021,10 +1018,6 @@ fn closest_points(a: &Axis, b: &Axis) -> Option<(V, V)> {
     let s = (ab * bw - bb * aw) / den;
     let t = (aa * bw - ab * aw) / den;
     Some((a.point + a.dir * s, b.point + b.dir * t))
-}
-
-fn dist2(a: &P, b: &P) -> f32 {
-    (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)
 }
 
 fn v3(p: &P) -> V {
