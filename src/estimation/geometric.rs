@@ -5,7 +5,8 @@
 //! centre curve over arc length, and the curve's corners are found. Between corners, each
 //! link's axis is fitted as a cylinder (principal direction, then a circle fit across it),
 //! so joint centres come from where consecutive axes meet, the base from where the first
-//! axis meets the support plane and the tip from the last link's far end less its radius.
+//! axis meets the support plane and the tip from how far the last link's points reach along
+//! its axis, less what of its rounded end the camera can see.
 //!
 //! Across frames, a joint is a place on the arc where corners recur. The number of links
 //! is chosen by Bayesian model selection over joint placements: each arc cell carries the
@@ -34,6 +35,9 @@ const MIN_SIGMA_M: f64 = 0.001;
 const CONTACT_GAP_M: f64 = 0.05;
 /// Contacts of two frames closer than this are one place, metres.
 const CONTACT_MERGE_M: f64 = 0.08;
+/// A last link pointing away from the camera closer than this cosine to the line of sight
+/// hides its own far end.
+const TIP_END_ON: f64 = 0.9;
 /// Components this small are searched point by point rather than through a kd-tree.
 const BRUTE_FORCE_POINTS: usize = 32;
 
@@ -701,10 +705,7 @@ fn fit_frame(
             .filter(|&(_, &s)| s >= start)
             .map(|(p, _)| (v3(p) - a.point).dot(&a.dir))
             .fold(f64::NEG_INFINITY, f64::max);
-        let tip = a.point + a.dir * (reach - r);
-        // Only a tip that does not point away from the camera shows its far end.
-        let to_camera = -tip.normalize();
-        (a.dir.dot(&to_camera) > -0.1).then_some((poly_max, tip))
+        tip_of(&a, r, reach).map(|tip| (poly_max, tip))
     });
 
     Some((
@@ -721,6 +722,20 @@ fn fit_frame(
             contacts,
         },
     ))
+}
+
+/// The tip of a last link with axis `a` and radius `r`, given how far its points reach
+/// along the axis (`None` when the link points nearly end-on away from the camera, which
+/// sits at the origin, and hides its own far end).
+///
+/// The far end is a hemisphere. Facing the camera its apex shows, `r` past the end; facing
+/// away only its silhouette rim does, `r·sin θ` past it (θ between the axis and the line of
+/// sight), so subtracting `r` there read a link pointing away up to `r` short.
+fn tip_of(a: &Axis, r: f64, reach: f64) -> Option<V> {
+    let end = a.point + a.dir * reach;
+    let away = a.dir.dot(&end.normalize());
+    let lead = if away <= 0.0 { r } else { r * (1.0 - away * away).max(0.0).sqrt() };
+    (away < TIP_END_ON).then(|| a.point + a.dir * (reach - lead))
 }
 
 /// Geodesic distance of every point from the base over a k-nearest-neighbour graph
@@ -1195,6 +1210,52 @@ mod tests {
         assert_eq!(est.fits.last().map(|f| f.index), Some(11), "the newest fit is kept");
         // The corner record behind the count still holds every frame.
         assert_eq!(est.cells.visible.iter().copied().max(), Some(12));
+    }
+
+    #[test]
+    fn the_tip_is_found_whether_the_last_link_faces_the_camera_or_points_away() {
+        let (r, len) = (0.04, 0.5);
+        let start = V::new(0.1, -0.2, 2.0);
+        let sight = start.normalize();
+        let across = sight.cross(&V::x()).normalize();
+        // cos of the angle between the link and the line of sight: toward the camera, across
+        // it, away from it, and nearly end-on away (which hides the far end).
+        for (cos, found) in [(-0.6, true), (0.0, true), (0.5, true), (0.8, true), (0.95, false)] {
+            let dir = (sight * cos + across * (1.0f64 - cos * cos).sqrt()).normalize();
+            let end = start + dir * len;
+            let u = dir.cross(&sight).try_normalize(1e-9).unwrap_or(across);
+            let v = dir.cross(&u);
+            // The capsule's surface points whose normal faces the camera at the origin.
+            let mut reach = f64::NEG_INFINITY;
+            let mut see = |p: V, n: V| {
+                if n.dot(&-p) > 0.0 {
+                    reach = reach.max((p - start).dot(&dir));
+                }
+            };
+            for i in 0..=200 {
+                for k in 0..72 {
+                    let phi = k as f64 * std::f64::consts::TAU / 72.0;
+                    let ring = u * phi.cos() + v * phi.sin();
+                    see(start + dir * (len * i as f64 / 200.0) + ring * r, ring);
+                    let theta = std::f64::consts::FRAC_PI_2 * i as f64 / 200.0;
+                    let n = ring * theta.cos() + dir * theta.sin();
+                    see(end + n * r, n);
+                }
+            }
+            let axis = Axis {
+                point: start,
+                dir,
+                radius: Some(r),
+            };
+            match tip_of(&axis, r, reach) {
+                Some(tip) => {
+                    assert!(found, "cos {cos}: an end-on link shows no tip, got {tip:?}");
+                    let err = (tip - end).norm();
+                    assert!(err < 0.003, "cos {cos}: tip {err} m from the link's end");
+                }
+                None => assert!(!found, "cos {cos}: the tip shows but was not read"),
+            }
+        }
     }
 
     #[test]
