@@ -1,7 +1,6 @@
 //! Neighbourhood queries shared by perception and estimation.
 
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
-use rustc_hash::FxHashMap;
 
 /// Single-linkage (Euclidean) clusters: points closer than `tolerance_m` share a label.
 /// Labels run from 0 in order of each cluster's first point; returns them and the count,
@@ -50,42 +49,88 @@ pub fn flood_labels(n: usize, mut neighbours: impl FnMut(usize, &mut Vec<usize>)
     (label, next as usize)
 }
 
+/// Each point's nearest neighbours as (index, distance), nearest first, stored flat (one
+/// allocation per frame rather than one per point).
+#[derive(Debug, Clone, Default)]
+pub struct KnnGraph {
+    spans: Vec<[u32; 2]>,
+    items: Vec<(u32, f32)>,
+}
+
+impl KnnGraph {
+    /// Number of points.
+    pub fn len(&self) -> usize {
+        self.spans.len()
+    }
+
+    /// Whether the graph has no points.
+    pub fn is_empty(&self) -> bool {
+        self.spans.is_empty()
+    }
+
+    /// The neighbours of point `i`, nearest first.
+    pub fn of(&self, i: usize) -> &[(u32, f32)] {
+        let [a, b] = self.spans[i];
+        &self.items[a as usize..b as usize]
+    }
+}
+
 /// The `k` nearest neighbours of every point within `radius_m` (itself excluded), nearest
-/// first, as (index, distance). A hashed voxel grid of cell `radius_m` answers it exactly:
-/// every neighbour lies in the 27 cells around a point's own, gathered once per cell.
-pub fn radius_knn(points: &[[f32; 3]], k: usize, radius_m: f64) -> Vec<Vec<(u32, f32)>> {
+/// first. A voxel grid of cell `radius_m` answers it exactly: every neighbour lies in the
+/// 27 cells around a point's own. Points are sorted by cell, so a column of three cells
+/// stacked in z is one contiguous run, found by binary search, and a cell's points are
+/// scanned from contiguous memory.
+pub fn radius_knn(points: &[[f32; 3]], k: usize, radius_m: f64) -> KnnGraph {
     let cell = radius_m as f32;
     let key = |p: &[f32; 3]| -> [i32; 3] { [0, 1, 2].map(|a| (p[a] / cell).floor() as i32) };
-    let mut grid: FxHashMap<u64, ([i32; 3], Vec<u32>)> = FxHashMap::default();
-    for (i, p) in points.iter().enumerate() {
-        if p.iter().all(|v| v.is_finite()) {
-            let c = key(p);
-            grid.entry(pack(c)).or_insert_with(|| (c, Vec::new())).1.push(i as u32);
+    // (cell, point), sorted: ties within a cell go by index, so nothing depends on input order.
+    let mut keyed: Vec<(u64, u32)> = points
+        .iter()
+        .enumerate()
+        .filter(|(_, p)| p.iter().all(|v| v.is_finite()))
+        .map(|(i, p)| (pack(key(p)), i as u32))
+        .collect();
+    keyed.sort_unstable();
+    let sorted: Vec<[f32; 3]> = keyed.iter().map(|&(_, i)| points[i as usize]).collect();
+    // Occupied cells in key order, and where each one's points start.
+    let (mut cells, mut starts) = (Vec::new(), Vec::new());
+    for (n, &(c, _)) in keyed.iter().enumerate() {
+        if cells.last() != Some(&c) {
+            cells.push(c);
+            starts.push(n);
         }
     }
+    starts.push(keyed.len());
     let r2 = cell * cell;
-    // Ties go to the lower index, so the graph does not depend on hash order.
+    // Ties go to the lower index, so the graph does not depend on the grid.
     let order = |a: &(f32, u32), b: &(f32, u32)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
-    let mut out = vec![Vec::new(); points.len()];
-    let (mut candidates, mut near): (Vec<u32>, Vec<(f32, u32)>) = (Vec::new(), Vec::new());
-    for (c, members) in grid.values() {
-        candidates.clear();
+    let mut graph = KnnGraph {
+        spans: vec![[0, 0]; points.len()],
+        items: Vec::with_capacity(keyed.len() * k),
+    };
+    let mut runs: Vec<(usize, usize)> = Vec::new();
+    let mut near: Vec<(f32, u32)> = Vec::new();
+    for (c, &own) in cells.iter().enumerate() {
+        let [x, y, z] = unpack(own);
+        runs.clear();
         for dx in -1..=1 {
             for dy in -1..=1 {
-                for dz in -1..=1 {
-                    if let Some((_, m)) = grid.get(&pack([c[0] + dx, c[1] + dy, c[2] + dz])) {
-                        candidates.extend_from_slice(m);
-                    }
+                let lo = cells.partition_point(|&q| q < pack([x + dx, y + dy, z - 1]));
+                let hi = cells.partition_point(|&q| q <= pack([x + dx, y + dy, z + 1]));
+                if lo < hi {
+                    runs.push((starts[lo], starts[hi]));
                 }
             }
         }
-        for &i in members {
-            let p = &points[i as usize];
+        for m in starts[c]..starts[c + 1] {
+            let p = &sorted[m];
             near.clear();
-            for &j in &candidates {
-                let d2 = dist2(p, &points[j as usize]);
-                if j != i && d2 <= r2 {
-                    near.push((d2, j));
+            for &(a, b) in &runs {
+                for (n, q) in sorted[a..b].iter().enumerate() {
+                    let d2 = dist2(p, q);
+                    if d2 <= r2 && a + n != m {
+                        near.push((d2, keyed[a + n].1));
+                    }
                 }
             }
             if near.len() > k {
@@ -93,10 +138,12 @@ pub fn radius_knn(points: &[[f32; 3]], k: usize, radius_m: f64) -> Vec<Vec<(u32,
                 near.truncate(k);
             }
             near.sort_unstable_by(order);
-            out[i as usize] = near.iter().map(|&(d2, j)| (j, d2.sqrt())).collect();
+            let from = graph.items.len() as u32;
+            graph.items.extend(near.iter().map(|&(d2, j)| (j, d2.sqrt())));
+            graph.spans[keyed[m].1 as usize] = [from, graph.items.len() as u32];
         }
     }
-    out
+    graph
 }
 
 /// Squared distance between two points.
@@ -104,9 +151,19 @@ pub fn dist2(a: &[f32; 3], b: &[f32; 3]) -> f32 {
     (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)
 }
 
-/// One word per grid cell (21 bits an axis: ±10 km at 1 cm), hashed as one.
+/// Bias that makes a cell coordinate non-negative, so packed keys sort as (x, y, z).
+const CELL_BIAS: i64 = 1 << 20;
+
+/// One word per grid cell (21 bits an axis: ±26 km at 2.5 cm), ordered as (x, y, z).
 fn pack(c: [i32; 3]) -> u64 {
-    c.iter().fold(0u64, |acc, &v| (acc << 21) | (v as u64 & 0x1f_ffff))
+    c.iter().fold(0u64, |acc, &v| {
+        (acc << 21) | ((v as i64 + CELL_BIAS) as u64 & 0x1f_ffff)
+    })
+}
+
+/// The cell a packed key names.
+fn unpack(w: u64) -> [i32; 3] {
+    [42, 21, 0].map(|shift| ((w >> shift) & 0x1f_ffff) as i64 as i32 - CELL_BIAS as i32)
 }
 
 #[cfg(test)]
@@ -123,7 +180,10 @@ mod tests {
                 .wrapping_add(1442695040888963407);
             ((state >> 33) as f32 / (1u64 << 31) as f32) * 0.2
         };
-        let pts: Vec<[f32; 3]> = (0..600).map(|_| [next(), next(), next() * 0.1]).collect();
+        // Centred on the origin, so cells on both sides of zero are searched.
+        let pts: Vec<[f32; 3]> = (0..600)
+            .map(|_| [next() - 0.1, next() - 0.1, next() * 0.1 - 0.01])
+            .collect();
         let (k, r) = (8, 0.025);
         let got = radius_knn(&pts, k, r);
         for (i, p) in pts.iter().enumerate() {
@@ -136,17 +196,29 @@ mod tests {
                 .collect();
             want.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
             want.truncate(k);
-            let got_idx: Vec<u32> = got[i].iter().map(|n| n.0).collect();
+            let got_idx: Vec<u32> = got.of(i).iter().map(|n| n.0).collect();
             let want_idx: Vec<u32> = want.iter().map(|n| n.1).collect();
             assert_eq!(got_idx, want_idx, "point {i}");
         }
         assert!(
-            got.iter().any(|n| n.len() == k),
+            (0..got.len()).any(|i| got.of(i).len() == k),
             "the scatter must be dense enough to cap at k"
         );
         assert!(
-            got.iter().any(|n| n.len() < k),
+            (0..got.len()).any(|i| got.of(i).len() < k),
             "and sparse enough somewhere to fall short of k"
+        );
+    }
+
+    #[test]
+    fn packed_cells_unpack_and_sort_as_x_y_z() {
+        let cells = [[-3, 7, -1], [-3, 7, 0], [-3, 7, 1], [-3, 8, -5], [0, -9, 2], [4, 0, 0]];
+        for c in cells {
+            assert_eq!(unpack(pack(c)), c);
+        }
+        assert!(
+            cells.windows(2).all(|w| pack(w[0]) < pack(w[1])),
+            "keys keep (x, y, z) order"
         );
     }
 

@@ -734,7 +734,11 @@ fn fit_frame(
 fn tip_of(a: &Axis, r: f64, reach: f64) -> Option<V> {
     let end = a.point + a.dir * reach;
     let away = a.dir.dot(&end.normalize());
-    let lead = if away <= 0.0 { r } else { r * (1.0 - away * away).max(0.0).sqrt() };
+    let lead = if away <= 0.0 {
+        r
+    } else {
+        r * (1.0 - away * away).max(0.0).sqrt()
+    };
     (away < TIP_END_ON).then(|| a.point + a.dir * (reach - lead))
 }
 
@@ -749,19 +753,16 @@ fn geodesic_from_base(
     base_hint: Option<V>,
 ) -> Option<(Vec<f64>, Vec<V>)> {
     // Short edges only: links folded back alongside each other must not short-cut the walk.
-    let neighbours: Vec<Vec<(u32, f64)>> = crate::spatial::radius_knn(pts, cfg.neighbours, cfg.max_edge_m)
-        .into_iter()
-        .map(|n| n.into_iter().map(|(j, d)| (j, d as f64)).collect())
-        .collect();
+    let neighbours = crate::spatial::radius_knn(pts, cfg.neighbours, cfg.max_edge_m);
     // The walk follows each point's own nearest neighbours. The edges only the other end
     // lists are short bridges, taken to points the walk has not reached; with them the
     // graph is symmetric (the union of both directions), which says which points form one
     // piece.
     let mut reverse: Vec<Vec<(u32, f64)>> = vec![Vec::new(); neighbours.len()];
     for i in 0..neighbours.len() {
-        for &(j, w) in &neighbours[i] {
-            if !neighbours[j as usize].iter().any(|&(m, _)| m as usize == i) {
-                reverse[j as usize].push((i as u32, w));
+        for &(j, w) in neighbours.of(i) {
+            if !neighbours.of(j as usize).iter().any(|&(m, _)| m as usize == i) {
+                reverse[j as usize].push((i as u32, w as f64));
             }
         }
     }
@@ -799,8 +800,8 @@ fn geodesic_from_base(
             if d > dist[i as usize] {
                 continue;
             }
-            for &(j, w) in &neighbours[i as usize] {
-                let nd = d + w;
+            for &(j, w) in neighbours.of(i as usize) {
+                let nd = d + w as f64;
                 if nd < dist[j as usize] {
                     dist[j as usize] = nd;
                     heap.push(Least(nd, j));
@@ -840,7 +841,8 @@ fn geodesic_from_base(
     // They join one at a time, nearest first (Prim's order over components), each walked
     // from the point where it comes closest to what is already reached.
     let (label, count) = crate::spatial::flood_labels(neighbours.len(), |q, near| {
-        near.extend(neighbours[q].iter().chain(&reverse[q]).map(|&(j, _)| j as usize));
+        near.extend(neighbours.of(q).iter().map(|&(j, _)| j as usize));
+        near.extend(reverse[q].iter().map(|&(j, _)| j as usize));
     });
     let mut members: Vec<Vec<u32>> = vec![Vec::new(); count];
     for (i, &l) in label.iter().enumerate() {
