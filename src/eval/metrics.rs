@@ -98,6 +98,28 @@ pub fn ece(confidence: &[f64], correct: &[bool], bins: usize) -> Option<f64> {
     )
 }
 
+/// The ECE a perfectly calibrated belief would show on these confidences: the median, over
+/// `draws` seeded trials, of the ECE when each sequence is right with probability equal to
+/// its confidence. Below a few thousand sequences sampling noise alone gives a few
+/// hundredths, so a measured ECE is only meaningful next to this floor.
+pub fn ece_noise_floor(confidence: &[f64], bins: usize, draws: usize, seed: u64) -> Option<f64> {
+    use crate::rng::Draw;
+    if confidence.is_empty() || draws == 0 {
+        return None;
+    }
+    let mut rng = crate::rng::stream(seed, 0);
+    let mut correct = vec![false; confidence.len()];
+    let trials: Vec<f64> = (0..draws)
+        .filter_map(|_| {
+            for (ok, &c) in correct.iter_mut().zip(confidence) {
+                *ok = rng.unit() < c;
+            }
+            ece(confidence, &correct, bins)
+        })
+        .collect();
+    median(&trials)
+}
+
 /// First frame count (1-based) at which `p_true` reaches `threshold`, if ever.
 pub fn frames_to_confident(p_true: &[f64], threshold: f64) -> Option<usize> {
     p_true.iter().position(|&p| p >= threshold).map(|i| i + 1)
@@ -178,6 +200,18 @@ mod tests {
         // Perfect calibration: confidence 1 and always right.
         assert_eq!(ece(&[1.0, 1.0], &[true, true], 10), Some(0.0));
         assert_eq!(ece(&[], &[], 10), None);
+    }
+
+    #[test]
+    fn the_ece_floor_is_zero_for_certainty_and_shrinks_with_more_sequences() {
+        assert_eq!(ece_noise_floor(&[1.0; 50], 10, 200, 7), Some(0.0));
+        assert_eq!(ece_noise_floor(&[], 10, 200, 7), None);
+        // Confidence 0.5 everywhere: one bin, |fraction right − 0.5| ≈ 0.8 · 0.5 / √n.
+        let small = ece_noise_floor(&[0.5; 100], 10, 2000, 7).unwrap();
+        let large = ece_noise_floor(&[0.5; 10_000], 10, 200, 7).unwrap();
+        assert!((0.02..0.05).contains(&small), "n = 100: {small}");
+        assert!((0.002..0.005).contains(&large), "n = 10 000: {large}");
+        assert_eq!(ece_noise_floor(&[0.5; 100], 10, 2000, 7), Some(small), "seeded");
     }
 
     #[test]

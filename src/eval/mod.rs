@@ -41,6 +41,10 @@ pub const REPLAY_TOLERANCE: f64 = 1e-6;
 pub const CONFIDENT: f64 = 0.95;
 /// Bins of the expected calibration error.
 pub const ECE_BINS: usize = 10;
+/// Seeded trials behind `ece_floor`.
+const ECE_FLOOR_DRAWS: usize = 1000;
+/// Their seed: fixed, so the floor is as reproducible as the rest of the report.
+const ECE_FLOOR_SEED: u64 = 0xECE;
 
 /// Ground truth of one frame, camera frame.
 #[derive(Debug, Clone, PartialEq)]
@@ -453,6 +457,9 @@ pub struct SpecMetrics {
     pub joints_located: usize,
     /// Expected calibration error of the final MAP confidence, 10 bins.
     pub ece: Option<f64>,
+    /// The ECE a perfectly calibrated belief would show on the same confidences and number
+    /// of sequences (median over seeded trials): the sampling-noise floor under `ece`.
+    pub ece_floor: Option<f64>,
     /// Median frames until p(true count) ≥ 0.95 (never = +∞; null if the median is +∞).
     pub frames_to_confident_median: Option<f64>,
     /// Fraction of sequences that ever reached p(true count) ≥ 0.95.
@@ -534,6 +541,7 @@ pub fn spec_metrics(outcomes: &[SequenceOutcome], min_links: u32, max_links: u32
         joint_axis_error_median_deg: finite(median(&joint_axis)),
         joints_located: joint_pos.len(),
         ece: ece(&conf, &correct, ECE_BINS),
+        ece_floor: ece_noise_floor(&conf, ECE_BINS, ECE_FLOOR_DRAWS, ECE_FLOOR_SEED),
         frames_to_confident_median: median_frames_to_confident(&to_conf),
         confident_fraction: frac(to_conf.iter().filter(|f| f.is_some()).count()),
         observable_accuracy: accuracy(&obs_pred, &obs_truth),
@@ -724,6 +732,12 @@ impl EvalReport {
                 .map(|(n, a)| format!("{n}: {:.1}% of {}", 100.0 * a, m.per_count_sequences[n]))
                 .collect();
             out += &format!("\n{name} per count: {}", per.join(", "));
+            if let (Some(e), Some(f)) = (m.ece, m.ece_floor) {
+                out += &format!(
+                    "\n{name} ECE {e:.3}; a perfectly calibrated belief would show {f:.3} on {} sequences",
+                    m.sequences
+                );
+            }
         }
         out.push('\n');
         out
@@ -766,6 +780,7 @@ mod tests {
         assert!(!json.contains("NaN"), "{json}");
         assert_eq!(m.link_count_accuracy, None);
         assert_eq!(m.ece, None);
+        assert_eq!(m.ece_floor, None);
         assert_eq!(m.frames_to_confident_median, None);
         assert_eq!(m.confusion.len(), 5);
     }
