@@ -41,7 +41,8 @@ fn noise_free() -> Config {
 }
 
 /// Noise-free clouds of a known 3-link chain seen from eight seeded viewpoints: the count
-/// must come out right in at least six, and the lengths to within a centimetre (median).
+/// must come out right in at least six, the lengths to within a centimetre (median), and
+/// the total length too.
 /// (Not all eight: a joint that never bends in view, or a tip that always points away,
 /// is not recoverable from these frames; the figures in the README say how often.)
 #[test]
@@ -53,7 +54,7 @@ fn recovers_a_chain_from_noise_free_clouds() {
         joints: None,
     };
     let mut right = 0;
-    let mut errors = Vec::new();
+    let (mut errors, mut totals) = (Vec::new(), Vec::new());
     for seed in 1u64..=8 {
         let setup = SequenceSetup::draw(&cfg, seed, Some(&template), MotionKind::Paper).unwrap();
         let beliefs = watch(&cfg, setup, seed, 100);
@@ -64,12 +65,21 @@ fn recovers_a_chain_from_noise_free_clouds() {
             right += 1;
             let h = last.map_hypothesis();
             errors.extend(h.links.iter().zip(lengths).map(|(e, t)| (e.length_m - t).abs()));
+            totals.push((h.total_length() - lengths.iter().sum::<f64>()).abs());
         }
     }
     errors.sort_by(f64::total_cmp);
+    totals.sort_by(f64::total_cmp);
     assert!(right >= 6, "count right in {right} of 8");
     let median = errors[errors.len() / 2];
     assert!(median < 0.01, "median link error {median} m");
+    // The total rests on the tip. With no tip read once the last link points away from the
+    // camera (the rule before the rim correction), these came out 12 mm (median), 77 mm worst.
+    let (median, worst) = (totals[totals.len() / 2], totals[totals.len() - 1]);
+    assert!(
+        median < 0.01 && worst < 0.04,
+        "total length error: median {median} m, worst {worst} m"
+    );
 }
 
 #[test]
