@@ -68,7 +68,7 @@ impl KnnGraph {
         self.spans.is_empty()
     }
 
-    /// The neighbours of point `i`, nearest first.
+    /// The neighbours of point `i`, nearest first (panics if `i` is not a point's index).
     pub fn of(&self, i: usize) -> &[(u32, f32)] {
         let [a, b] = self.spans[i];
         &self.items[a as usize..b as usize]
@@ -76,7 +76,8 @@ impl KnnGraph {
 }
 
 /// The `k` nearest neighbours of every point within `radius_m` (itself excluded), nearest
-/// first. A voxel grid of cell `radius_m` answers it exactly: every neighbour lies in the
+/// first; a point that is not finite, or lies more than about 2²⁰ radii from the origin,
+/// gets none. A voxel grid of cell `radius_m` answers it exactly: every neighbour lies in the
 /// 27 cells around a point's own. Points are sorted by cell, so a column of three cells
 /// stacked in z is one contiguous run, found by binary search, and a cell's points are
 /// scanned from contiguous memory.
@@ -84,11 +85,14 @@ pub fn radius_knn(points: &[[f32; 3]], k: usize, radius_m: f64) -> KnnGraph {
     let cell = radius_m as f32;
     let key = |p: &[f32; 3]| -> [i32; 3] { [0, 1, 2].map(|a| (p[a] / cell).floor() as i32) };
     // (cell, point), sorted: ties within a cell go by index, so nothing depends on input order.
+    // A point outside the grid's range (or not finite) has no neighbours, as a lone point.
     let mut keyed: Vec<(u64, u32)> = points
         .iter()
         .enumerate()
         .filter(|(_, p)| p.iter().all(|v| v.is_finite()))
-        .map(|(i, p)| (pack(key(p)), i as u32))
+        .map(|(i, p)| (key(p), i as u32))
+        .filter(|(c, _)| c.iter().all(|v| (-CELL_REACH..CELL_REACH).contains(v)))
+        .map(|(c, i)| (pack(c), i))
         .collect();
     keyed.sort_unstable();
     let sorted: Vec<[f32; 3]> = keyed.iter().map(|&(_, i)| points[i as usize]).collect();
@@ -106,7 +110,7 @@ pub fn radius_knn(points: &[[f32; 3]], k: usize, radius_m: f64) -> KnnGraph {
     let order = |a: &(f32, u32), b: &(f32, u32)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
     let mut graph = KnnGraph {
         spans: vec![[0, 0]; points.len()],
-        items: Vec::with_capacity(keyed.len() * k),
+        items: Vec::with_capacity(keyed.len().saturating_mul(k.min(64))),
     };
     let mut runs: Vec<(usize, usize)> = Vec::new();
     let mut near: Vec<(f32, u32)> = Vec::new();
@@ -115,8 +119,9 @@ pub fn radius_knn(points: &[[f32; 3]], k: usize, radius_m: f64) -> KnnGraph {
         runs.clear();
         for dx in -1..=1 {
             for dy in -1..=1 {
-                let lo = cells.partition_point(|&q| q < pack([x + dx, y + dy, z - 1]));
-                let hi = cells.partition_point(|&q| q <= pack([x + dx, y + dy, z + 1]));
+                let (first, last) = (pack([x + dx, y + dy, z - 1]), pack([x + dx, y + dy, z + 1]));
+                let lo = cells.partition_point(|&q| q < first);
+                let hi = cells.partition_point(|&q| q <= last);
                 if lo < hi {
                     runs.push((starts[lo], starts[hi]));
                 }
@@ -153,8 +158,11 @@ pub fn dist2(a: &[f32; 3], b: &[f32; 3]) -> f32 {
 
 /// Bias that makes a cell coordinate non-negative, so packed keys sort as (x, y, z).
 const CELL_BIAS: i64 = 1 << 20;
+/// Cells searched lie within ±this on every axis, so a neighbour cell's coordinate never
+/// wraps in 21 bits (±26 km at the 2.5 cm edge the walk uses).
+const CELL_REACH: i32 = (1 << 20) - 1;
 
-/// One word per grid cell (21 bits an axis: ±26 km at 2.5 cm), ordered as (x, y, z).
+/// One word per grid cell (21 bits an axis), ordered as (x, y, z).
 fn pack(c: [i32; 3]) -> u64 {
     c.iter().fold(0u64, |acc, &v| {
         (acc << 21) | ((v as i64 + CELL_BIAS) as u64 & 0x1f_ffff)
@@ -163,7 +171,7 @@ fn pack(c: [i32; 3]) -> u64 {
 
 /// The cell a packed key names.
 fn unpack(w: u64) -> [i32; 3] {
-    [42, 21, 0].map(|shift| ((w >> shift) & 0x1f_ffff) as i64 as i32 - CELL_BIAS as i32)
+    [42, 21, 0].map(|shift| ((w >> shift) & 0x1f_ffff) as i32 - CELL_BIAS as i32)
 }
 
 #[cfg(test)]
@@ -181,16 +189,18 @@ mod tests {
             ((state >> 33) as f32 / (1u64 << 31) as f32) * 0.2
         };
         // Centred on the origin, so cells on both sides of zero are searched.
-        let pts: Vec<[f32; 3]> = (0..600)
+        let mut pts: Vec<[f32; 3]> = (0..600)
             .map(|_| [next() - 0.1, next() - 0.1, next() * 0.1 - 0.01])
             .collect();
+        // Duplicates tie on distance (the lower index goes first); a NaN point is nobody's.
+        pts.extend_from_slice(&[pts[3], pts[3], pts[17], [f32::NAN, 0.0, 0.0]]);
         let (k, r) = (8, 0.025);
         let got = radius_knn(&pts, k, r);
         for (i, p) in pts.iter().enumerate() {
             let mut want: Vec<(f32, u32)> = pts
                 .iter()
                 .enumerate()
-                .filter(|&(j, _)| j != i)
+                .filter(|&(j, q)| j != i && p.iter().chain(q).all(|v| v.is_finite()))
                 .map(|(j, q)| (dist2(p, q), j as u32))
                 .filter(|&(d2, _)| d2 <= (r * r) as f32)
                 .collect();
@@ -200,6 +210,12 @@ mod tests {
             let want_idx: Vec<u32> = want.iter().map(|n| n.1).collect();
             assert_eq!(got_idx, want_idx, "point {i}");
         }
+        assert!(got.of(pts.len() - 1).is_empty(), "the NaN point has no neighbours");
+        assert!(
+            got.of(3).iter().take(2).all(|n| n.1 == 0.0),
+            "its two copies are nearest"
+        );
+        assert!(radius_knn(&[], k, r).is_empty());
         assert!(
             (0..got.len()).any(|i| got.of(i).len() == k),
             "the scatter must be dense enough to cap at k"

@@ -35,8 +35,10 @@ const MIN_SIGMA_M: f64 = 0.001;
 const CONTACT_GAP_M: f64 = 0.05;
 /// Contacts of two frames closer than this are one place, metres.
 const CONTACT_MERGE_M: f64 = 0.08;
-/// A last link pointing away from the camera closer than this cosine to the line of sight
-/// hides its own far end.
+/// A last link pointing away from the camera within this cosine of the line of sight shows
+/// its far end only as a foreshortened rim at a grazing angle: no tip is read from it.
+/// (Seed 7001, geometric, median total-length error: 11.1 / 10.9 / 11.5 / 11.2 mm at a
+/// cut of 0.8 / 0.9 / 0.95 / 0.99.)
 const TIP_END_ON: f64 = 0.9;
 /// Components this small are searched point by point rather than through a kd-tree.
 const BRUTE_FORCE_POINTS: usize = 32;
@@ -726,7 +728,7 @@ fn fit_frame(
 
 /// The tip of a last link with axis `a` and radius `r`, given how far its points reach
 /// along the axis (`None` when the link points nearly end-on away from the camera, which
-/// sits at the origin, and hides its own far end).
+/// sits at the origin: see `TIP_END_ON`).
 ///
 /// The far end is a hemisphere. Facing the camera its apex shows, `r` past the end; facing
 /// away only its silhouette rim does, `r·sin θ` past it (θ between the axis and the line of
@@ -1221,7 +1223,7 @@ mod tests {
         let sight = start.normalize();
         let across = sight.cross(&V::x()).normalize();
         // cos of the angle between the link and the line of sight: toward the camera, across
-        // it, away from it, and nearly end-on away (which hides the far end).
+        // it, away from it, and nearly end-on away (past `TIP_END_ON`: no tip is read).
         for (cos, found) in [(-0.6, true), (0.0, true), (0.5, true), (0.8, true), (0.95, false)] {
             let dir = (sight * cos + across * (1.0f64 - cos * cos).sqrt()).normalize();
             let end = start + dir * len;

@@ -206,7 +206,7 @@ mod tests {
     fn the_ece_floor_is_zero_for_certainty_and_shrinks_with_more_sequences() {
         assert_eq!(ece_noise_floor(&[1.0; 50], 10, 200, 7), Some(0.0));
         assert_eq!(ece_noise_floor(&[], 10, 200, 7), None);
-        // Confidence 0.5 everywhere: one bin, |fraction right − 0.5| ≈ 0.8 · 0.5 / √n.
+        // Confidence 0.5 everywhere: one bin, median |fraction right − 0.5| ≈ 0.67 · 0.5 / √n.
         let small = ece_noise_floor(&[0.5; 100], 10, 2000, 7).unwrap();
         let large = ece_noise_floor(&[0.5; 10_000], 10, 200, 7).unwrap();
         assert!((0.02..0.05).contains(&small), "n = 100: {small}");
