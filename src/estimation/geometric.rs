@@ -40,6 +40,8 @@ const CONTACT_MERGE_M: f64 = 0.08;
 /// (Seed 7001, geometric, median total-length error: 11.1 / 10.9 / 11.5 / 11.2 mm at a
 /// cut of 0.8 / 0.9 / 0.95 / 0.99.)
 const TIP_END_ON: f64 = 0.9;
+/// Largest link radius a cylinder fit may return, metres.
+const MAX_RADIUS_M: f64 = 0.25;
 /// Components this small are searched point by point rather than through a kd-tree.
 const BRUTE_FORCE_POINTS: usize = 32;
 
@@ -965,7 +967,8 @@ fn chord(c: &[V]) -> Option<V> {
 }
 
 /// A cylinder's axis from points on its visible side: the principal direction, then a
-/// circle fitted across it (Kåsa), so the axis is not pulled toward the camera.
+/// circle fitted across it (Kåsa, refined by Gauss–Newton on the geometric distance), so
+/// the axis is not pulled toward the camera.
 fn fit_axis(pts: &[V], hint: V) -> Option<Axis> {
     if pts.len() < 12 {
         return None;
@@ -1000,29 +1003,63 @@ fn fit_axis(pts: &[V], hint: V) -> Option<Axis> {
     }
     let u = dir.cross(&if dir.x.abs() < 0.9 { V::x() } else { V::y() }).normalize();
     let v = dir.cross(&u);
-    // Kåsa fit: x² + y² + D x + E y + F = 0 in least squares.
+    // Kåsa fit (x² + y² + D x + E y + F = 0 in least squares) as the start of a geometric fit.
+    let xy: Vec<(f64, f64)> = pts
+        .iter()
+        .map(|p| {
+            let d = p - mean;
+            (d.dot(&u), d.dot(&v))
+        })
+        .collect();
     let mut a = Matrix3::zeros();
     let mut rhs = V::zeros();
-    for p in pts {
-        let d = p - mean;
-        let (x, y) = (d.dot(&u), d.dot(&v));
+    for &(x, y) in &xy {
         let row = V::new(x, y, 1.0);
         a += row * row.transpose();
         rhs += row * -(x * x + y * y);
     }
-    let (point, radius) = match a.try_inverse().map(|inv| inv * rhs) {
-        Some(sol) => {
-            let (cx, cy) = (-sol[0] / 2.0, -sol[1] / 2.0);
-            let r2 = cx * cx + cy * cy - sol[2];
-            if r2 > 0.0 && r2.sqrt() < 0.25 {
-                (mean + u * cx + v * cy, Some(r2.sqrt()))
-            } else {
-                (mean, None)
-            }
-        }
+    let kasa = a.try_inverse().map(|inv| inv * rhs).and_then(|sol| {
+        let (cx, cy) = (-sol[0] / 2.0, -sol[1] / 2.0);
+        let r2 = cx * cx + cy * cy - sol[2];
+        (r2 > 0.0 && r2.sqrt() < MAX_RADIUS_M).then(|| V::new(cx, cy, r2.sqrt()))
+    });
+    let circle = kasa.map(|c| refine_circle(&xy, c));
+    let (point, radius) = match circle {
+        Some(c) => (mean + u * c.x + v * c.y, Some(c.z)),
         None => (mean, None),
     };
     Some(Axis { point, dir, radius })
+}
+
+/// Gauss–Newton on the geometric circle fit, min Σ (|p − c| − r)², from a Kåsa start
+/// `c = (cx, cy, r)`: Kåsa's algebraic fit pulls a partial, noisy arc's centre toward the
+/// arc (the side facing the camera). Keeps the start where an update fails or runs off.
+fn refine_circle(xy: &[(f64, f64)], start: V) -> V {
+    let mut c = start;
+    for _ in 0..8 {
+        let (mut jtj, mut jtr) = (Matrix3::zeros(), V::zeros());
+        for &(x, y) in xy {
+            let (dx, dy) = (x - c.x, y - c.y);
+            let d = (dx * dx + dy * dy).sqrt();
+            if d < 1e-9 {
+                continue;
+            }
+            let row = V::new(-dx / d, -dy / d, -1.0);
+            jtj += row * row.transpose();
+            jtr += row * (d - c.z);
+        }
+        let Some(step) = jtj.try_inverse().map(|inv| inv * -jtr) else {
+            return start;
+        };
+        c += step;
+        if !(c.iter().all(|v| v.is_finite()) && c.z > 0.0 && c.z < MAX_RADIUS_M) {
+            return start;
+        }
+        if step.norm() < 1e-6 {
+            break;
+        }
+    }
+    c
 }
 
 /// Closest points of two axis lines, or `None` when they are parallel.
@@ -1260,6 +1297,57 @@ mod tests {
                 None => assert!(!found, "cos {cos}: the tip shows but was not read"),
             }
         }
+    }
+
+    #[test]
+    fn the_geometric_circle_fit_undoes_the_algebraic_pull_toward_the_visible_arc() {
+        // The camera-facing third of a 3 cm link's cross-section, with depth noise along
+        // the line of sight (y) as a depth camera gives it.
+        let (r, centre) = (0.03, (0.004, -0.002));
+        let mut state = 99u64;
+        let mut gauss = || {
+            // Sum of uniforms: near enough to normal for a fit test, and seeded.
+            (0..12)
+                .map(|_| {
+                    state = state
+                        .wrapping_mul(6364136223846793005)
+                        .wrapping_add(1442695040888963407);
+                    (state >> 11) as f64 / (1u64 << 53) as f64
+                })
+                .sum::<f64>()
+                - 6.0
+        };
+        let xy: Vec<(f64, f64)> = (0..400)
+            .map(|i| {
+                let phi = std::f64::consts::FRAC_PI_2 + (i as f64 / 399.0 - 0.5) * 2.0;
+                (centre.0 + r * phi.cos(), centre.1 + r * phi.sin() + 0.004 * gauss())
+            })
+            .collect();
+        let (mut a, mut rhs) = (Matrix3::zeros(), V::zeros());
+        for &(x, y) in &xy {
+            let row = V::new(x, y, 1.0);
+            a += row * row.transpose();
+            rhs += row * -(x * x + y * y);
+        }
+        let sol = a.try_inverse().unwrap() * rhs;
+        let (cx, cy) = (-sol[0] / 2.0, -sol[1] / 2.0);
+        let kasa = V::new(cx, cy, (cx * cx + cy * cy - sol[2]).sqrt());
+        let fit = refine_circle(&xy, kasa);
+        let off = |c: V| ((c.x - centre.0).powi(2) + (c.y - centre.1).powi(2)).sqrt();
+        assert!(
+            off(fit) < 0.5 * off(kasa),
+            "centre {} m off, Kåsa {} m",
+            off(fit),
+            off(kasa)
+        );
+        assert!(
+            (fit.z - r).abs() < (kasa.z - r).abs(),
+            "radius {} against Kåsa {}",
+            fit.z,
+            kasa.z
+        );
+        // A start it cannot improve on stays where it was.
+        assert_eq!(refine_circle(&[(0.0, 0.0)], kasa), kasa);
     }
 
     #[test]
