@@ -1003,7 +1003,7 @@ fn fit_axis(pts: &[V], hint: V) -> Option<Axis> {
     }
     let u = dir.cross(&if dir.x.abs() < 0.9 { V::x() } else { V::y() }).normalize();
     let v = dir.cross(&u);
-    // Kåsa fit (x² + y² + D x + E y + F = 0 in least squares) as the start of a geometric fit.
+    // Kåsa's algebraic fit as the start of a geometric one.
     let xy: Vec<(f64, f64)> = pts
         .iter()
         .map(|p| {
@@ -1011,24 +1011,28 @@ fn fit_axis(pts: &[V], hint: V) -> Option<Axis> {
             (d.dot(&u), d.dot(&v))
         })
         .collect();
-    let mut a = Matrix3::zeros();
-    let mut rhs = V::zeros();
-    for &(x, y) in &xy {
-        let row = V::new(x, y, 1.0);
-        a += row * row.transpose();
-        rhs += row * -(x * x + y * y);
-    }
-    let kasa = a.try_inverse().map(|inv| inv * rhs).and_then(|sol| {
-        let (cx, cy) = (-sol[0] / 2.0, -sol[1] / 2.0);
-        let r2 = cx * cx + cy * cy - sol[2];
-        (r2 > 0.0 && r2.sqrt() < MAX_RADIUS_M).then(|| V::new(cx, cy, r2.sqrt()))
-    });
-    let circle = kasa.map(|c| refine_circle(&xy, c));
+    let circle = kasa_circle(&xy).map(|c| refine_circle(&xy, c));
     let (point, radius) = match circle {
         Some(c) => (mean + u * c.x + v * c.y, Some(c.z)),
         None => (mean, None),
     };
     Some(Axis { point, dir, radius })
+}
+
+/// Kåsa's algebraic circle fit, x² + y² + D x + E y + F = 0 in least squares, as
+/// `(cx, cy, r)`; `None` when degenerate or wider than `MAX_RADIUS_M`.
+fn kasa_circle(xy: &[(f64, f64)]) -> Option<V> {
+    let mut a = Matrix3::zeros();
+    let mut rhs = V::zeros();
+    for &(x, y) in xy {
+        let row = V::new(x, y, 1.0);
+        a += row * row.transpose();
+        rhs += row * -(x * x + y * y);
+    }
+    let sol = a.try_inverse()? * rhs;
+    let (cx, cy) = (-sol[0] / 2.0, -sol[1] / 2.0);
+    let r2 = cx * cx + cy * cy - sol[2];
+    (r2 > 0.0 && r2.sqrt() < MAX_RADIUS_M).then(|| V::new(cx, cy, r2.sqrt()))
 }
 
 /// Gauss–Newton on the geometric circle fit, min Σ (|p − c| − r)², from a Kåsa start
@@ -1323,15 +1327,7 @@ mod tests {
                 (centre.0 + r * phi.cos(), centre.1 + r * phi.sin() + 0.004 * gauss())
             })
             .collect();
-        let (mut a, mut rhs) = (Matrix3::zeros(), V::zeros());
-        for &(x, y) in &xy {
-            let row = V::new(x, y, 1.0);
-            a += row * row.transpose();
-            rhs += row * -(x * x + y * y);
-        }
-        let sol = a.try_inverse().unwrap() * rhs;
-        let (cx, cy) = (-sol[0] / 2.0, -sol[1] / 2.0);
-        let kasa = V::new(cx, cy, (cx * cx + cy * cy - sol[2]).sqrt());
+        let kasa = kasa_circle(&xy).unwrap();
         let fit = refine_circle(&xy, kasa);
         let off = |c: V| ((c.x - centre.0).powi(2) + (c.y - centre.1).powi(2)).sqrt();
         assert!(
