@@ -588,8 +588,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 println!("{}", serde_json::to_string_pretty(&bench)?);
             } else {
                 println!(
-                    "LSTM 3 × 140, batch 64 × 100 frames, input 96, one training step (median of {}): burn nn::Lstm {:.3} s, FusedLstm {:.3} s, {:.1}× faster",
-                    bench.steps, bench.stock_s, bench.fused_s, bench.speedup
+                    "LSTM 3 × 140, batch 64 × 100 frames, input 96, one training step (median of {}): burn nn::Lstm {:.3} s, FusedLstm through autodiff {:.3} s, FusedLstm with the hand-written backward {:.3} s ({:.1}× faster than stock)",
+                    bench.steps, bench.stock_s, bench.fused_autodiff_s, bench.fused_s, bench.speedup
                 );
                 println!(
                     "streaming inference + belief, one frame: holistic {:.0} µs, pipeline {:.0} µs",

@@ -1,5 +1,6 @@
 //! One training step (forward + backward + optimizer) of a 3 × 140 LSTM, batch 64 × 100
-//! frames, input 96: burn's stock `nn::Lstm` against [`super::net::FusedLstm`].
+//! frames, input 96: burn's stock `nn::Lstm` against [`super::net::FusedLstm`], its
+//! recurrence through burn's autodiff and differentiated by hand ([`super::bptt`]).
 
 use std::time::Instant;
 
@@ -12,7 +13,11 @@ use serde::Serialize;
 
 use super::NetShape;
 use super::net::init_params;
-use super::train::{Ad, Adam, grad_step};
+use super::train::{Ad, Adam, grad_step, grad_step_autodiff};
+
+/// A training step's loss and gradients (`grad_step` or its autodiff reference).
+type GradStep =
+    fn(NetShape, &[f32], Tensor<super::train::Inner, 3>, Tensor<super::train::Inner, 3>, bool) -> (f64, Vec<f32>);
 
 /// Shapes of the benchmark.
 #[derive(Debug, Clone, Copy, Serialize)]
@@ -50,12 +55,17 @@ pub struct TrainBench {
     pub steps: usize,
     /// burn `nn::Lstm` stacked, burn Adam: median seconds a step.
     pub stock_s: f64,
-    /// Fused LSTM, own Adam: median seconds a step.
+    /// Fused LSTM with the recurrence through burn's autodiff, own Adam: median seconds a step.
+    pub fused_autodiff_s: f64,
+    /// Fused LSTM with the hand-written backward (what `morph train` runs), own Adam:
+    /// median seconds a step.
     pub fused_s: f64,
     /// `stock_s / fused_s`.
     pub speedup: f64,
     /// Every stock step, s.
     pub stock_samples_s: Vec<f64>,
+    /// Every fused-autodiff step, s.
+    pub fused_autodiff_samples_s: Vec<f64>,
     /// Every fused step, s.
     pub fused_samples_s: Vec<f64>,
     /// Streaming inference, paper-sized holistic model: one frame (observe + estimate +
@@ -171,28 +181,35 @@ pub fn run(shape: BenchShape, steps: usize, progress: &dyn Fn(&str, usize)) -> T
         layers: shape.layers,
         outputs,
     };
-    let mut w = init_params(&net, &mut crate::rng::stream(1, 0));
-    let mut adam = Adam::new(1e-3, w.len());
-    let mut fused = Vec::new();
-    for i in 0..=steps {
-        progress("fused", i);
-        let t = Instant::now();
-        let (_, g) = grad_step(net, &w, x.clone().inner(), y.clone().inner(), false);
-        let n = w.len();
-        adam.update(i as u64 + 1, &mut w, &g, 0..n);
-        if i > 0 {
-            fused.push(t.elapsed().as_secs_f64());
+    let time = |name: &str, step: GradStep| -> Vec<f64> {
+        let mut w = init_params(&net, &mut crate::rng::stream(1, 0));
+        let mut adam = Adam::new(1e-3, w.len());
+        let mut times = Vec::new();
+        for i in 0..=steps {
+            progress(name, i);
+            let t = Instant::now();
+            let (_, g) = step(net, &w, x.clone().inner(), y.clone().inner(), false);
+            let n = w.len();
+            adam.update(i as u64 + 1, &mut w, &g, 0..n);
+            if i > 0 {
+                times.push(t.elapsed().as_secs_f64());
+            }
         }
-    }
+        times
+    };
+    let fused_autodiff = time("fused-autodiff", grad_step_autodiff);
+    let fused = time("fused", grad_step);
     let stock_s = median(&mut stock.clone());
     let fused_s = median(&mut fused.clone());
     TrainBench {
         shape,
         steps,
         stock_s,
+        fused_autodiff_s: median(&mut fused_autodiff.clone()),
         fused_s,
         speedup: stock_s / fused_s,
         stock_samples_s: stock,
+        fused_autodiff_samples_s: fused_autodiff,
         fused_samples_s: fused,
         infer_holistic_us: infer_frame_us(super::ModelKind::Holistic, 300),
         infer_pipeline_us: infer_frame_us(super::ModelKind::Pipeline, 300),

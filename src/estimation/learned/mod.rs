@@ -16,6 +16,7 @@
 #![cfg(feature = "learned")]
 
 pub mod bench;
+pub mod bptt;
 pub mod features;
 pub mod format;
 pub mod infer;

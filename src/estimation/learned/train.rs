@@ -21,6 +21,7 @@ use burn::tensor::activation::log_softmax;
 use burn::tensor::{Tensor, TensorData};
 use serde::Serialize;
 
+use super::bptt::bptt_grads;
 use super::features::{INPUT_WIDTH, frame_features};
 use super::format::{CheckpointState, ModelFile, ModelHeader, TrainingInfo, ValidationFigures, model_error};
 use super::net::{FusedLstm, fused_grads, init_params};
@@ -317,8 +318,23 @@ fn scalar<B: burn::tensor::backend::Backend>(t: Tensor<B, 1>) -> f64 {
 }
 
 /// One forward + backward of one network on one batch (`x [B, T, in]`, targets `y [B, T, O]`
-/// repeated over time): loss and flat gradients.
+/// repeated over time): loss and flat gradients. The recurrence is differentiated by hand
+/// ([`bptt_grads`]), the head and loss by autodiff.
 pub fn grad_step(
+    shape: NetShape,
+    params: &[f32],
+    x: Tensor<Inner, 3>,
+    y: Tensor<Inner, 3>,
+    classify: bool,
+) -> (f64, Vec<f32>) {
+    let task = if classify { Task::Classifier } else { Task::Holistic };
+    let (loss, g) = bptt_grads::<Ad>(shape, params, x, |out| loss_of(task, out, Tensor::from_inner(y)));
+    (scalar(loss), g)
+}
+
+/// [`grad_step`] with the recurrence through burn's autodiff graph ([`fused_grads`]): the
+/// reference the hand-written backward is tested and benchmarked against.
+pub fn grad_step_autodiff(
     shape: NetShape,
     params: &[f32],
     x: Tensor<Inner, 3>,
