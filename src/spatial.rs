@@ -80,7 +80,8 @@ impl KnnGraph {
 /// gets none. A voxel grid of cell `radius_m` answers it exactly: every neighbour lies in the
 /// 27 cells around a point's own. Points are sorted by cell, so a column of three cells
 /// stacked in z is one contiguous run, found by binary search, and a cell's points are
-/// scanned from contiguous memory.
+/// scanned from contiguous memory. Each pair is measured once, from the earlier of its two
+/// cells.
 pub fn radius_knn(points: &[[f32; 3]], k: usize, radius_m: f64) -> KnnGraph {
     let cell = radius_m as f32;
     let key = |p: &[f32; 3]| -> [i32; 3] { [0, 1, 2].map(|a| (p[a] / cell).floor() as i32) };
@@ -106,47 +107,78 @@ pub fn radius_knn(points: &[[f32; 3]], k: usize, radius_m: f64) -> KnnGraph {
     }
     starts.push(keyed.len());
     let r2 = cell * cell;
+    // Every pair within the radius, found once: each cell against itself and the 13 of its
+    // 26 neighbours that come after it in key order (distances are symmetric, bit for bit).
+    let mut pairs: Vec<(u32, u32, f32)> = Vec::new();
+    let mut runs: Vec<(usize, usize)> = Vec::new();
+    for (c, &own) in cells.iter().enumerate() {
+        let [x, y, z] = unpack(own);
+        runs.clear();
+        // Columns (x + 1, y + dy) and (x, y + 1) whole, and the cell above in its own column.
+        let columns = [(1, -1, -1), (1, 0, -1), (1, 1, -1), (0, 1, -1), (0, 0, 1)];
+        for (dx, dy, dz) in columns {
+            let (first, last) = (pack([x + dx, y + dy, z + dz]), pack([x + dx, y + dy, z + 1]));
+            let lo = cells.partition_point(|&q| q < first);
+            let hi = cells.partition_point(|&q| q <= last);
+            if lo < hi {
+                runs.push((starts[lo], starts[hi]));
+            }
+        }
+        let (a0, b0) = (starts[c], starts[c + 1]);
+        for m in a0..b0 {
+            let p = &sorted[m];
+            for n in m + 1..b0 {
+                let d2 = dist2(p, &sorted[n]);
+                if d2 <= r2 {
+                    pairs.push((m as u32, n as u32, d2));
+                }
+            }
+            for &(a, b) in &runs {
+                for (n, q) in sorted[a..b].iter().enumerate() {
+                    let d2 = dist2(p, q);
+                    if d2 <= r2 {
+                        pairs.push((m as u32, (a + n) as u32, d2));
+                    }
+                }
+            }
+        }
+    }
+    // Each point's candidates, contiguous (by sorted position), as (distance², input index).
+    let mut offsets = vec![0usize; keyed.len() + 1];
+    for &(m, n, _) in &pairs {
+        offsets[m as usize + 1] += 1;
+        offsets[n as usize + 1] += 1;
+    }
+    for i in 0..keyed.len() {
+        offsets[i + 1] += offsets[i];
+    }
+    let mut fill = offsets.clone();
+    let mut cand = vec![(0.0f32, 0u32); offsets[keyed.len()]];
+    for &(m, n, d2) in &pairs {
+        let (m, n) = (m as usize, n as usize);
+        cand[fill[m]] = (d2, keyed[n].1);
+        fill[m] += 1;
+        cand[fill[n]] = (d2, keyed[m].1);
+        fill[n] += 1;
+    }
     // Ties go to the lower index, so the graph does not depend on the grid.
     let order = |a: &(f32, u32), b: &(f32, u32)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
     let mut graph = KnnGraph {
         spans: vec![[0, 0]; points.len()],
         items: Vec::with_capacity(keyed.len().saturating_mul(k.min(64))),
     };
-    let mut runs: Vec<(usize, usize)> = Vec::new();
-    let mut near: Vec<(f32, u32)> = Vec::new();
-    for (c, &own) in cells.iter().enumerate() {
-        let [x, y, z] = unpack(own);
-        runs.clear();
-        for dx in -1..=1 {
-            for dy in -1..=1 {
-                let (first, last) = (pack([x + dx, y + dy, z - 1]), pack([x + dx, y + dy, z + 1]));
-                let lo = cells.partition_point(|&q| q < first);
-                let hi = cells.partition_point(|&q| q <= last);
-                if lo < hi {
-                    runs.push((starts[lo], starts[hi]));
-                }
-            }
-        }
-        for m in starts[c]..starts[c + 1] {
-            let p = &sorted[m];
-            near.clear();
-            for &(a, b) in &runs {
-                for (n, q) in sorted[a..b].iter().enumerate() {
-                    let d2 = dist2(p, q);
-                    if d2 <= r2 && a + n != m {
-                        near.push((d2, keyed[a + n].1));
-                    }
-                }
-            }
-            if near.len() > k {
-                near.select_nth_unstable_by(k, order);
-                near.truncate(k);
-            }
-            near.sort_unstable_by(order);
-            let from = graph.items.len() as u32;
-            graph.items.extend(near.iter().map(|&(d2, j)| (j, d2.sqrt())));
-            graph.spans[keyed[m].1 as usize] = [from, graph.items.len() as u32];
-        }
+    for m in 0..keyed.len() {
+        let near = &mut cand[offsets[m]..offsets[m + 1]];
+        let near = if near.len() > k {
+            near.select_nth_unstable_by(k, order);
+            &mut near[..k]
+        } else {
+            near
+        };
+        near.sort_unstable_by(order);
+        let from = graph.items.len() as u32;
+        graph.items.extend(near.iter().map(|&(d2, j)| (j, d2.sqrt())));
+        graph.spans[keyed[m].1 as usize] = [from, graph.items.len() as u32];
     }
     graph
 }
