@@ -109,7 +109,7 @@ pub fn radius_knn(points: &[[f32; 3]], k: usize, radius_m: f64) -> KnnGraph {
     let r2 = cell * cell;
     // Every pair within the radius, found once: each cell against itself and the 13 of its
     // 26 neighbours that come after it in key order (distances are symmetric, bit for bit).
-    let mut pairs: Vec<(u32, u32, f32)> = Vec::new();
+    let mut pairs: Vec<(u32, u32, f32)> = Vec::with_capacity(keyed.len().saturating_mul(k.min(64)));
     let mut runs: Vec<(usize, usize)> = Vec::new();
     for (c, &own) in cells.iter().enumerate() {
         let [x, y, z] = unpack(own);
@@ -127,8 +127,8 @@ pub fn radius_knn(points: &[[f32; 3]], k: usize, radius_m: f64) -> KnnGraph {
         let (a0, b0) = (starts[c], starts[c + 1]);
         for m in a0..b0 {
             let p = &sorted[m];
-            for n in m + 1..b0 {
-                let d2 = dist2(p, &sorted[n]);
+            for (n, q) in sorted.iter().enumerate().take(b0).skip(m + 1) {
+                let d2 = dist2(p, q);
                 if d2 <= r2 {
                     pairs.push((m as u32, n as u32, d2));
                 }

@@ -1,5 +1,5 @@
 //! The fused LSTM's recurrence differentiated by hand (backpropagation through time) in
-//! plain f32, as cuDNN and PyTorch do, instead of through burn's autodiff graph.
+//! plain f32, as cuDNN does, instead of through burn's autodiff graph.
 //!
 //! burn records every per-step operation of the recurrence as a graph node (hundreds of
 //! small tensors per layer, each hashed, allocated and zero-filled in the backward), which is
@@ -61,7 +61,7 @@ fn gemm(a: Mat<'_>, b: Mat<'_>, beta: f32, c: &mut [f32]) {
     let (k2, n) = b.dims();
     // The bounds the unsafe call relies on.
     assert!(
-        k == k2 && a.v.len() >= a.rows * a.cols && b.v.len() >= b.rows * b.cols && c.len() >= m * n,
+        k == k2 && a.v.len() == a.rows * a.cols && b.v.len() == b.rows * b.cols && c.len() == m * n,
         "gemm operands: [{m}, {k}] x [{k2}, {n}] into {} values",
         c.len()
     );
@@ -93,7 +93,8 @@ fn gemm(a: Mat<'_>, b: Mat<'_>, beta: f32, c: &mut [f32]) {
 }
 
 /// `e^x` in f32 without a libm call, so that loops over gates vectorise: Cephes' `expf`
-/// (range reduction by ln 2, degree-6 polynomial, about 1 ulp), clamped to normal results.
+/// (range reduction by ln 2, degree-6 polynomial, about 1 ulp), the input clamped to
+/// [-87, 88] so that the result is a normal number.
 #[inline(always)]
 fn exp(x: f32) -> f32 {
     const LOG2E: f32 = std::f32::consts::LOG2_E;
@@ -222,8 +223,8 @@ fn layer_backward(
     want_input: bool,
 ) -> ([Vec<f32>; 3], Option<Vec<f32>>) {
     let LayerWeights { d, w_ih, w_hh, .. } = *w;
-    let hd = tape.cell.len() / (steps * batch).max(1);
-    let g4 = 4 * hd;
+    let g4 = w.b.len();
+    let hd = g4 / 4;
     let rows = steps * batch;
     // Gradients of the gates' pre-activations.
     let mut d_pre = vec![0.0f32; rows * g4];
@@ -299,13 +300,14 @@ pub fn bptt_grads<B: AutodiffBackend>(
     assert_eq!(flat.len(), shape.param_count(), "flat parameter length");
     let device = x.device();
     let [batch, steps, d0] = x.dims();
+    assert_eq!(d0, shape.input, "input width");
     let (hd, g4) = (shape.hidden, 4 * shape.hidden);
     let input = x
         .swap_dims(0, 1)
         .reshape([steps * batch, d0])
         .into_data()
         .to_vec::<f32>()
-        .unwrap_or_else(|_| vec![0.0; steps * batch * d0]);
+        .expect("the inner backend holds f32");
 
     // Where each layer's tensors sit in `flat`.
     let mut at = 0;
@@ -379,26 +381,56 @@ pub fn bptt_grads<B: AutodiffBackend>(
 
 #[cfg(test)]
 mod tests {
-    use burn::tensor::{Distribution, Tensor};
+    use burn::tensor::{Tensor, TensorData};
 
     use super::*;
     use crate::estimation::learned::net::{fused_grads, init_params};
     use crate::estimation::learned::train::{Ad, Inner};
+    use crate::rng::Draw;
 
+    /// Seeded weights, inputs in [-1, 1] and targets in [0, 1].
     fn case(shape: NetShape, batch: usize, steps: usize) -> (Vec<f32>, Tensor<Inner, 3>, Tensor<Inner, 3>) {
         let device = Default::default();
         let w = init_params(&shape, &mut crate::rng::stream(7, 0));
-        let x = Tensor::<Inner, 3>::random([batch, steps, shape.input], Distribution::Uniform(-1.0, 1.0), &device);
-        let y = Tensor::<Inner, 3>::random([batch, steps, shape.outputs], Distribution::Uniform(0.0, 1.0), &device);
-        (w, x, y)
+        let mut rng = crate::rng::stream(7, 1);
+        let mut draw =
+            |n: usize, lo: f64, hi: f64| -> Vec<f32> { (0..n).map(|_| rng.uniform(lo, hi) as f32).collect() };
+        let x = TensorData::new(
+            draw(batch * steps * shape.input, -1.0, 1.0),
+            [batch, steps, shape.input],
+        );
+        let y = TensorData::new(
+            draw(batch * steps * shape.outputs, 0.0, 1.0),
+            [batch, steps, shape.outputs],
+        );
+        (w, Tensor::from_data(x, &device), Tensor::from_data(y, &device))
+    }
+
+    /// The flat vector's blocks: per layer w_ih, w_hh, b, then w_out, b_out.
+    fn blocks(shape: &NetShape) -> Vec<std::ops::Range<usize>> {
+        let (hd, g4) = (shape.hidden, 4 * shape.hidden);
+        let mut sizes = Vec::new();
+        for l in 0..shape.layers {
+            let d = if l == 0 { shape.input } else { hd };
+            sizes.extend([d * g4, hd * g4, g4]);
+        }
+        sizes.extend([hd * shape.outputs, shape.outputs]);
+        let mut at = 0;
+        sizes
+            .into_iter()
+            .map(|n| {
+                at += n;
+                at - n..at
+            })
+            .collect()
     }
 
     #[test]
     fn the_inlined_exp_tanh_and_sigmoid_match_libm() {
         let mut worst = [0.0f64; 3];
-        for k in -2000..=2000 {
-            let x = k as f32 * 0.01;
-            let rel = |a: f32, b: f32| ((a - b) as f64).abs() / (b as f64).abs().max(1e-30);
+        let xs = (-8700..=8800).map(|k| k as f32 * 0.01);
+        for x in xs {
+            let rel = |a: f32, b: f32| ((a - b) as f64).abs() / (b as f64).abs();
             worst[0] = worst[0].max(rel(exp(x), x.exp()));
             worst[1] = worst[1].max(((tanh(x) - x.tanh()) as f64).abs());
             worst[2] = worst[2].max(((sigmoid(x) - 1.0 / (1.0 + (-x).exp())) as f64).abs());
@@ -408,10 +440,13 @@ mod tests {
             worst[1] < 1e-6 && worst[2] < 1e-6,
             "tanh / sigmoid absolute error {worst:?}"
         );
-        // Saturates instead of overflowing.
+        // The clamp keeps results normal and finite; beyond it, saturation, not overflow.
+        assert!(exp(-1e4).is_normal() && exp(1e4).is_finite());
         assert_eq!(tanh(1e4), 1.0);
         assert_eq!(tanh(-1e4), -1.0);
-        assert!(sigmoid(-1e4) >= 0.0 && sigmoid(1e4) == 1.0);
+        assert_eq!(sigmoid(1e4), 1.0);
+        assert!(sigmoid(-1e4) < 1e-37);
+        assert!(exp(f32::NAN).is_nan());
     }
 
     #[test]
@@ -429,10 +464,18 @@ mod tests {
         let (la, lb) = (la.into_scalar(), lb.into_scalar());
         assert!((la - lb).abs() <= 1e-6 * la.abs().max(1.0), "loss {la} vs {lb}");
         assert_eq!(ga.len(), gb.len());
-        let scale = ga.iter().fold(0.0f32, |m, g| m.max(g.abs()));
-        assert!(scale > 0.0, "the reference gradient is all zero");
-        for (k, (a, b)) in ga.iter().zip(&gb).enumerate() {
-            assert!((a - b).abs() <= 1e-4 * scale, "gradient {k}: autodiff {a}, bptt {b}");
+        // Block by block, so that a small block (the bottom layer's) cannot hide behind the
+        // head's large gradients.
+        for (n, block) in blocks(&shape).into_iter().enumerate() {
+            let scale = ga[block.clone()].iter().fold(0.0f32, |m, g| m.max(g.abs()));
+            assert!(scale > 0.0, "block {n}: the reference gradient is all zero");
+            for k in block {
+                let (a, b) = (ga[k], gb[k]);
+                assert!(
+                    (a - b).abs() <= 1e-4 * scale,
+                    "block {n}, gradient {k}: autodiff {a}, bptt {b}"
+                );
+            }
         }
     }
 
@@ -453,16 +496,20 @@ mod tests {
             (l.into_scalar() as f64, g)
         };
         let (_, g) = loss_at(&w);
-        // A weight from each layer's w_ih, w_hh and b, and from the head.
-        for k in [0, 20, 60, 115, 130, 200, 260, 275, w.len() - 1] {
+        // The largest gradient of every block: each layer's w_ih, w_hh and b, and the head.
+        for block in blocks(&shape) {
+            let k = block
+                .clone()
+                .max_by(|&a, &b| g[a].abs().total_cmp(&g[b].abs()))
+                .unwrap_or(block.start);
+            assert!(g[k].abs() > 1e-3, "weight {k}: gradient {} too small to test", g[k]);
             let h = 1e-2f32;
             let (mut up, mut down) = (w.clone(), w.clone());
             up[k] += h;
             down[k] -= h;
             let numeric = (loss_at(&up).0 - loss_at(&down).0) / (2.0 * h as f64);
-            let tol = 2e-3 * numeric.abs().max(1e-2);
             assert!(
-                (numeric - g[k] as f64).abs() <= tol,
+                (numeric - g[k] as f64).abs() <= 2e-3 * numeric.abs() + 1e-5,
                 "weight {k}: numeric {numeric}, bptt {}",
                 g[k]
             );
