@@ -200,7 +200,7 @@ enum CorpusCommand {
 
 #[derive(Subcommand)]
 enum BenchCommand {
-    /// One LSTM training step (3 × 140, batch 64 × 100 frames): burn's stock Lstm vs FusedLstm.
+    /// One LSTM training step (3 × 140, batch 64 × 100 frames): burn's stock Lstm vs FusedLstm, through autodiff and with the hand-written backward.
     #[cfg(feature = "learned")]
     Train {
         /// Print one JSON object.

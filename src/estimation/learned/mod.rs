@@ -5,10 +5,12 @@
 //! - [`net`]: the fused LSTM (one input projection matmul for all time steps, one fused
 //!   gate matmul per step) over a flat parameter vector, and burn's stock `nn::Lstm` for
 //!   the speed comparison.
+//! - [`bptt`]: the fused LSTM's backward through time written by hand (what training runs;
+//!   burn's autodiff is left the head and the loss).
 //! - [`format`]: the versioned `.morphnn` model and checkpoint file.
 //! - [`train`]: the seeded, resumable training loop (own Adam, atomic checkpoints).
 //! - [`infer`]: [`LearnedEstimator`], the streaming [`crate::estimation::Estimator`].
-//! - [`bench`]: one training step of stock vs fused LSTM.
+//! - [`bench`]: one training step of stock vs fused LSTM, through autodiff and by hand.
 //!
 //! Two models, as in the paper: `holistic` (one network, output `[n, l_0..l_5]`, L2 loss) and
 //! `pipeline` (a link-count classifier over 2..6 links, then one length regressor per count
