@@ -124,16 +124,11 @@ pub fn radius_knn(points: &[[f32; 3]], k: usize, radius_m: f64) -> KnnGraph {
                 runs.push((starts[lo], starts[hi]));
             }
         }
-        let (a0, b0) = (starts[c], starts[c + 1]);
-        for m in a0..b0 {
+        let end = starts[c + 1];
+        for m in starts[c]..end {
             let p = &sorted[m];
-            for (n, q) in sorted.iter().enumerate().take(b0).skip(m + 1) {
-                let d2 = dist2(p, q);
-                if d2 <= r2 {
-                    pairs.push((m as u32, n as u32, d2));
-                }
-            }
-            for &(a, b) in &runs {
+            // The rest of its own cell, then the later cells.
+            for (a, b) in std::iter::once((m + 1, end)).chain(runs.iter().copied()) {
                 for (n, q) in sorted[a..b].iter().enumerate() {
                     let d2 = dist2(p, q);
                     if d2 <= r2 {
