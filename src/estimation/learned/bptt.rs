@@ -309,21 +309,17 @@ pub fn bptt_grads<B: AutodiffBackend>(
         .to_vec::<f32>()
         .expect("the inner backend holds f32");
 
-    // Where each layer's tensors sit in `flat`.
-    let mut at = 0;
-    let mut layers = Vec::with_capacity(shape.layers);
-    for l in 0..shape.layers {
-        let d = if l == 0 { shape.input } else { hd };
-        let (w_hh, b, end) = (at + d * g4, at + d * g4 + hd * g4, at + d * g4 + hd * g4 + g4);
-        layers.push(LayerWeights {
-            d,
-            w_ih: &flat[at..w_hh],
-            w_hh: &flat[w_hh..b],
-            b: &flat[b..end],
-        });
-        at = end;
-    }
-    let (w_out_at, b_out_at) = (at, at + hd * shape.outputs);
+    let blocks = shape.blocks();
+    let layers: Vec<LayerWeights<'_>> = blocks
+        .chunks_exact(3)
+        .map(|r| LayerWeights {
+            d: r[0].len() / g4,
+            w_ih: &flat[r[0].clone()],
+            w_hh: &flat[r[1].clone()],
+            b: &flat[r[2].clone()],
+        })
+        .collect();
+    let (w_out_at, b_out_at) = (blocks[3 * shape.layers].start, blocks[3 * shape.layers + 1].start);
 
     let mut tapes: Vec<LayerTape> = Vec::with_capacity(shape.layers);
     let mut next = input;
@@ -406,25 +402,6 @@ mod tests {
         (w, Tensor::from_data(x, &device), Tensor::from_data(y, &device))
     }
 
-    /// The flat vector's blocks: per layer w_ih, w_hh, b, then w_out, b_out.
-    fn blocks(shape: &NetShape) -> Vec<std::ops::Range<usize>> {
-        let (hd, g4) = (shape.hidden, 4 * shape.hidden);
-        let mut sizes = Vec::new();
-        for l in 0..shape.layers {
-            let d = if l == 0 { shape.input } else { hd };
-            sizes.extend([d * g4, hd * g4, g4]);
-        }
-        sizes.extend([hd * shape.outputs, shape.outputs]);
-        let mut at = 0;
-        sizes
-            .into_iter()
-            .map(|n| {
-                at += n;
-                at - n..at
-            })
-            .collect()
-    }
-
     #[test]
     fn the_inlined_exp_tanh_and_sigmoid_match_libm() {
         let mut worst = [0.0f64; 3];
@@ -466,7 +443,7 @@ mod tests {
         assert_eq!(ga.len(), gb.len());
         // Block by block, so that a small block (the bottom layer's) cannot hide behind the
         // head's large gradients.
-        for (n, block) in blocks(&shape).into_iter().enumerate() {
+        for (n, block) in shape.blocks().into_iter().enumerate() {
             let scale = ga[block.clone()].iter().fold(0.0f32, |m, g| m.max(g.abs()));
             assert!(scale > 0.0, "block {n}: the reference gradient is all zero");
             for k in block {
@@ -497,7 +474,7 @@ mod tests {
         };
         let (_, g) = loss_at(&w);
         // The largest gradient of every block: each layer's w_ih, w_hh and b, and the head.
-        for block in blocks(&shape) {
+        for block in shape.blocks() {
             let k = block
                 .clone()
                 .max_by(|&a, &b| g[a].abs().total_cmp(&g[b].abs()))

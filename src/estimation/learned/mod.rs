@@ -76,13 +76,27 @@ pub struct NetShape {
 impl NetShape {
     /// Number of f32 parameters.
     pub fn param_count(&self) -> usize {
+        self.blocks().last().map_or(0, |r| r.end)
+    }
+
+    /// Where each tensor sits in the flat parameter vector, in order: per layer `w_ih`,
+    /// `w_hh`, `b`, then `w_out`, `b_out` (see [`net`]).
+    pub fn blocks(&self) -> Vec<std::ops::Range<usize>> {
         let g = 4 * self.hidden;
-        let mut n = 0;
+        let mut sizes = Vec::with_capacity(3 * self.layers + 2);
         for l in 0..self.layers {
             let d = if l == 0 { self.input } else { self.hidden };
-            n += d * g + self.hidden * g + g;
+            sizes.extend([d * g, self.hidden * g, g]);
         }
-        n + self.hidden * self.outputs + self.outputs
+        sizes.extend([self.hidden * self.outputs, self.outputs]);
+        let mut at = 0;
+        sizes
+            .into_iter()
+            .map(|n| {
+                at += n;
+                at - n..at
+            })
+            .collect()
     }
 }
 
