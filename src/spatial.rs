@@ -81,7 +81,8 @@ impl KnnGraph {
 /// 27 cells around a point's own. Points are sorted by cell, so a column of three cells
 /// stacked in z is one contiguous run, found by binary search, and a cell's points are
 /// scanned from contiguous memory. Each pair is measured once, from the earlier of its two
-/// cells.
+/// cells, and offered to both points' rows of the `k` best so far (no candidate list is
+/// collected and selected from afterwards).
 pub fn radius_knn(points: &[[f32; 3]], k: usize, radius_m: f64) -> KnnGraph {
     let cell = radius_m as f32;
     let key = |p: &[f32; 3]| -> [i32; 3] { [0, 1, 2].map(|a| (p[a] / cell).floor() as i32) };
@@ -96,7 +97,8 @@ pub fn radius_knn(points: &[[f32; 3]], k: usize, radius_m: f64) -> KnnGraph {
         .map(|(c, i)| (pack(c), i))
         .collect();
     keyed.sort_unstable();
-    let sorted: Vec<[f32; 3]> = keyed.iter().map(|&(_, i)| points[i as usize]).collect();
+    // Coordinates in cell order, one array an axis.
+    let [xs, ys, zs]: [Vec<f32>; 3] = [0, 1, 2].map(|a| keyed.iter().map(|&(_, i)| points[i as usize][a]).collect());
     // Occupied cells in key order, and where each one's points start.
     let (mut cells, mut starts) = (Vec::new(), Vec::new());
     for (n, &(c, _)) in keyed.iter().enumerate() {
@@ -107,75 +109,89 @@ pub fn radius_knn(points: &[[f32; 3]], k: usize, radius_m: f64) -> KnnGraph {
     }
     starts.push(keyed.len());
     let r2 = cell * cell;
+    let n_pts = keyed.len();
+    // Each point's k best so far (see `offer`).
+    let mut best = vec![u64::MAX; n_pts.saturating_mul(k)];
     // Every pair within the radius, found once: each cell against itself and the 13 of its
     // 26 neighbours that come after it in key order (distances are symmetric, bit for bit).
-    let mut pairs: Vec<(u32, u32, f32)> = Vec::with_capacity(keyed.len().saturating_mul(k.min(64)));
-    let mut runs: Vec<(usize, usize)> = Vec::new();
-    for (c, &own) in cells.iter().enumerate() {
-        let [x, y, z] = unpack(own);
-        runs.clear();
-        // Columns (x + 1, y + dy) and (x, y + 1) whole, and the cell above in its own column.
-        let columns = [(1, -1, -1), (1, 0, -1), (1, 1, -1), (0, 1, -1), (0, 0, 1)];
-        for (dx, dy, dz) in columns {
-            let (first, last) = (pack([x + dx, y + dy, z + dz]), pack([x + dx, y + dy, z + 1]));
-            let lo = cells.partition_point(|&q| q < first);
-            let hi = cells.partition_point(|&q| q <= last);
-            if lo < hi {
-                runs.push((starts[lo], starts[hi]));
+    let (mut runs, mut near): (Vec<(usize, usize)>, Vec<f32>) = (Vec::new(), Vec::new());
+    if k > 0 {
+        for (c, &own) in cells.iter().enumerate() {
+            let [x, y, z] = unpack(own);
+            runs.clear();
+            // Columns (x + 1, y + dy) and (x, y + 1) whole, and the cell above in its own column.
+            let columns = [(1, -1, -1), (1, 0, -1), (1, 1, -1), (0, 1, -1), (0, 0, 1)];
+            for (dx, dy, dz) in columns {
+                let (first, last) = (pack([x + dx, y + dy, z + dz]), pack([x + dx, y + dy, z + 1]));
+                let lo = cells.partition_point(|&q| q < first);
+                let hi = cells.partition_point(|&q| q <= last);
+                if lo < hi {
+                    runs.push((starts[lo], starts[hi]));
+                }
             }
-        }
-        let end = starts[c + 1];
-        for m in starts[c]..end {
-            let p = &sorted[m];
-            // The rest of its own cell, then the later cells.
-            for (a, b) in std::iter::once((m + 1, end)).chain(runs.iter().copied()) {
-                for (n, q) in sorted[a..b].iter().enumerate() {
-                    let d2 = dist2(p, q);
-                    if d2 <= r2 {
-                        pairs.push((m as u32, (a + n) as u32, d2));
+            let end = starts[c + 1];
+            for m in starts[c]..end {
+                let (px, py, pz) = (xs[m], ys[m], zs[m]);
+                // The rest of its own cell, then the later cells.
+                for (a, b) in std::iter::once((m + 1, end)).chain(runs.iter().copied()) {
+                    // Distances first, in a loop that vectorises; the same sums as `dist2`.
+                    near.clear();
+                    near.extend(
+                        xs[a..b]
+                            .iter()
+                            .zip(&ys[a..b])
+                            .zip(&zs[a..b])
+                            .map(|((x, y), z)| (px - x).powi(2) + (py - y).powi(2) + (pz - z).powi(2)),
+                    );
+                    for (n, &d2) in near.iter().enumerate() {
+                        if d2 <= r2 {
+                            offer(&mut best[m * k..(m + 1) * k], rank(d2, keyed[a + n].1));
+                            offer(&mut best[(a + n) * k..(a + n + 1) * k], rank(d2, keyed[m].1));
+                        }
                     }
                 }
             }
         }
     }
-    // Each point's candidates, contiguous (by sorted position), as (distance², input index).
-    let mut offsets = vec![0usize; keyed.len() + 1];
-    for &(m, n, _) in &pairs {
-        offsets[m as usize + 1] += 1;
-        offsets[n as usize + 1] += 1;
-    }
-    for i in 0..keyed.len() {
-        offsets[i + 1] += offsets[i];
-    }
-    let mut fill = offsets.clone();
-    let mut cand = vec![(0.0f32, 0u32); offsets[keyed.len()]];
-    for &(m, n, d2) in &pairs {
-        let (m, n) = (m as usize, n as usize);
-        cand[fill[m]] = (d2, keyed[n].1);
-        fill[m] += 1;
-        cand[fill[n]] = (d2, keyed[m].1);
-        fill[n] += 1;
-    }
-    // Ties go to the lower index, so the graph does not depend on the grid.
-    let order = |a: &(f32, u32), b: &(f32, u32)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
     let mut graph = KnnGraph {
         spans: vec![[0, 0]; points.len()],
-        items: Vec::with_capacity(keyed.len().saturating_mul(k.min(64))),
+        items: Vec::with_capacity(best.len()),
     };
-    for m in 0..keyed.len() {
-        let near = &mut cand[offsets[m]..offsets[m + 1]];
-        let near = if near.len() > k {
-            near.select_nth_unstable_by(k, order);
-            &mut near[..k]
-        } else {
-            near
-        };
-        near.sort_unstable_by(order);
+    for m in 0..n_pts {
         let from = graph.items.len() as u32;
-        graph.items.extend(near.iter().map(|&(d2, j)| (j, d2.sqrt())));
+        let row = &best[m * k..(m + 1) * k];
+        graph.items.extend(
+            row.iter()
+                .take_while(|&&c| c != u64::MAX)
+                .map(|&c| (c as u32, f32::from_bits((c >> 32) as u32).sqrt())),
+        );
         graph.spans[keyed[m].1 as usize] = [from, graph.items.len() as u32];
     }
     graph
+}
+
+/// A candidate neighbour as one word, distance² above the input index: a non-negative
+/// float's bits order as the float does, so words order as (distance, index), and ties go
+/// to the lower index, which keeps the graph independent of the grid. `u64::MAX` is an
+/// empty slot, after every candidate (no distance within the radius has those bits).
+fn rank(d2: f32, index: u32) -> u64 {
+    ((d2.to_bits() as u64) << 32) | index as u64
+}
+
+/// Offers candidate `c` to a row of the `k` best so far, kept sorted: the `k` smallest of
+/// a total order are one set whatever order the pairs arrive in.
+#[inline(always)]
+fn offer(row: &mut [u64], c: u64) {
+    let Some(&last) = row.last() else { return };
+    if c >= last {
+        return;
+    }
+    let mut at = row.len() - 1;
+    while at > 0 && c < row[at - 1] {
+        row[at] = row[at - 1];
+        at -= 1;
+    }
+    row[at] = c;
 }
 
 /// Squared distance between two points.
