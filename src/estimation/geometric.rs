@@ -178,6 +178,8 @@ impl GeometricEstimator {
             .map(|(&v, &c)| if v > 0 { c as f64 / v as f64 } else { 0.0 })
             .collect();
         let reach = (self.cfg.spill_reach * self.cfg.min_joint_spacing_m / self.cfg.bin_m).round() as usize + 1;
+        let ([pa, pb], [fa, fb]) = (self.cfg.joint_corner_prior, self.cfg.false_corner_prior);
+        let (joint_norm, none_norm) = (ln_beta(pa, pb), ln_beta(fa, fb));
         self.cells
             .visible
             .iter()
@@ -190,10 +192,8 @@ impl GeometricEstimator {
                 let spill = rate[i] < self.cfg.spill_ratio * peak;
                 let (v, c) = (v as f64 * w, (c.min(v)) as f64 * w);
                 // Beta(a, b) over the joint's corner rate, against the false-corner rate.
-                let [pa, pb] = self.cfg.joint_corner_prior;
-                let joint = ln_beta(c + pa, v - c + pb) - ln_beta(pa, pb);
-                let [fa, fb] = self.cfg.false_corner_prior;
-                let none = ln_beta(c + fa, v - c + fb) - ln_beta(fa, fb);
+                let joint = ln_beta(c + pa, v - c + pb) - joint_norm;
+                let none = ln_beta(c + fa, v - c + fb) - none_norm;
                 if spill { (joint - none).min(0.0) } else { joint - none }
             })
             .collect()
@@ -207,35 +207,48 @@ impl GeometricEstimator {
         // Joints keep `gap` cells from the base and from the tip too.
         let lo = gap.min(m);
         let hi = m.saturating_sub(gap);
-        let run = |lr: &dyn Fn(usize) -> f64| -> Vec<f64> {
-            // f[c][k]: log sum over placements of k joints in cells < c.
-            let mut f = vec![vec![f64::NEG_INFINITY; k_max + 1]; m + 1];
-            for row in f.iter_mut() {
-                row[0] = 0.0;
+        // f[c][k]: the sum over placements of k joints in cells < c, as `zero`, `one`,
+        // `add` and `times(x, c)` (x with a joint at cell c) define it; flat, row c at c·w.
+        fn run(
+            m: usize,
+            k_max: usize,
+            (lo, hi, gap): (usize, usize, usize),
+            (zero, one): (f64, f64),
+            add: impl Fn(f64, f64) -> f64,
+            times: impl Fn(f64, usize) -> f64,
+        ) -> Vec<f64> {
+            let w = k_max + 1;
+            let mut f = vec![zero; (m + 1) * w];
+            for row in f.chunks_exact_mut(w) {
+                row[0] = one;
             }
             for c in 0..m {
                 for k in 1..=k_max {
-                    let skip = f[c][k];
+                    let skip = f[c * w + k];
                     let take = if c >= lo && c < hi {
-                        let prev = c.saturating_sub(gap - 1);
                         let before = if c + 1 > gap {
-                            f[prev][k - 1]
+                            f[(c + 1 - gap) * w + k - 1]
                         } else if k == 1 {
-                            0.0
+                            one
                         } else {
-                            f64::NEG_INFINITY
+                            zero
                         };
-                        before + lr(c)
+                        times(before, c)
                     } else {
-                        f64::NEG_INFINITY
+                        zero
                     };
-                    f[c + 1][k] = log_add(skip, take);
+                    f[(c + 1) * w + k] = add(skip, take);
                 }
             }
-            f[m].clone()
-        };
-        let evidence = run(&|c| ratios[c]);
-        let count = run(&|_| 0.0);
+            f.split_off(m * w)
+        }
+        let shape = (lo, hi, gap);
+        let evidence = run(m, k_max, shape, (f64::NEG_INFINITY, 0.0), log_add, |x, c| x + ratios[c]);
+        // The number of placements is a whole number well inside f64's exact range.
+        let count: Vec<f64> = run(m, k_max, shape, (0.0, 1.0), |a, b| a + b, |x, _| x)
+            .into_iter()
+            .map(f64::ln)
+            .collect();
         evidence.iter().zip(&count).map(|(e, n)| e - n).collect()
     }
 
@@ -1101,8 +1114,8 @@ fn log_add(a: f64, b: f64) -> f64 {
     if b == f64::NEG_INFINITY {
         return a;
     }
-    let m = a.max(b);
-    m + ((a - m).exp() + (b - m).exp()).ln()
+    let (hi, lo) = if a > b { (a, b) } else { (b, a) };
+    hi + (lo - hi).exp().ln_1p()
 }
 
 /// ln B(a, b) for a, b ≥ 1 (Stirling series on ln Γ; error below 1e-8 there).
@@ -1112,12 +1125,15 @@ fn ln_beta(a: f64, b: f64) -> f64 {
 
 fn ln_gamma(x: f64) -> f64 {
     // Shift up to x ≥ 7, where the Stirling series is accurate to ~1e-10.
+    // Γ(x) = Γ(x + n) / (x (x + 1) … (x + n - 1)): one logarithm of the product, which
+    // stays small for the x ≥ 1 this is used at.
     let mut x = x;
-    let mut acc = 0.0;
+    let mut shift = 1.0;
     while x < 7.0 {
-        acc -= x.ln();
+        shift *= x;
         x += 1.0;
     }
+    let acc = -shift.ln();
     let x2 = x * x;
     acc + (x - 0.5) * x.ln() - x + 0.5 * (2.0 * std::f64::consts::PI).ln() + 1.0 / (12.0 * x) - 1.0 / (360.0 * x * x2)
         + 1.0 / (1260.0 * x2 * x2 * x)
