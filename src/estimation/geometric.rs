@@ -778,7 +778,16 @@ fn geodesic_from_base(
     let mut reverse: Vec<Vec<(u32, f64)>> = vec![Vec::new(); neighbours.len()];
     for i in 0..neighbours.len() {
         for &(j, w) in neighbours.of(i) {
-            if !neighbours.of(j as usize).iter().any(|&(m, _)| m as usize == i) {
+            // j lists i when it lists fewer than k (every point within the radius) or i is
+            // nearer than its farthest; only a tie with the farthest needs the list read.
+            let theirs = neighbours.of(j as usize);
+            let listed = match theirs.last() {
+                Some(&(_, far)) if theirs.len() >= cfg.neighbours => {
+                    w < far || (w == far && theirs.iter().any(|&(m, _)| m as usize == i))
+                }
+                _ => true,
+            };
+            if !listed {
                 reverse[j as usize].push((i as u32, w as f64));
             }
         }
@@ -842,7 +851,6 @@ fn geodesic_from_base(
         }
         None
     };
-    walk(&mut heap, &mut dist, &mut bridges);
     // Points inside a reached piece that no neighbour list leads to are bridged shortest
     // bridge first (each bridge is a reverse edge of the graph, no longer than max_edge_m),
     // so a whole piece is reached before the next piece joins.
@@ -854,6 +862,12 @@ fn geodesic_from_base(
             walk(heap, dist, bridges);
         }
     };
+    walk(&mut heap, &mut dist, &mut bridges);
+    settle(&mut heap, &mut dist, &mut bridges);
+    // Bridges stay inside a component, so when every point is reached there was one.
+    if dist.iter().all(|d| d.is_finite()) {
+        return Some((dist, contacts));
+    }
     // Pieces split off by occlusion (and stray specks) are the graph's other components.
     // They join one at a time, nearest first (Prim's order over components), each walked
     // from the point where it comes closest to what is already reached.
@@ -870,7 +884,6 @@ fn geodesic_from_base(
         .map(|m| m.iter().any(|&i| dist[i as usize].is_finite()))
         .collect();
     if joined.iter().all(|&j| j) {
-        settle(&mut heap, &mut dist, &mut bridges);
         return Some((dist, contacts));
     }
     let trees: Vec<Option<ImmutableKdTree<f32, 3>>> = members
