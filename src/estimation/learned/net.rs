@@ -39,11 +39,10 @@ pub struct FusedLstm<B: Backend> {
     pub b_out: Tensor<B, 2>,
 }
 
-fn tensor<B: Backend>(flat: &[f32], at: &mut usize, rows: usize, cols: usize, device: &B::Device) -> Tensor<B, 2> {
-    let n = rows * cols;
-    let data = TensorData::new(flat[*at..*at + n].to_vec(), [rows, cols]);
-    *at += n;
-    Tensor::from_data(data, device)
+/// The `[rows, cols]` tensor in `flat[block]`.
+fn tensor<B: Backend>(flat: &[f32], block: std::ops::Range<usize>, cols: usize, device: &B::Device) -> Tensor<B, 2> {
+    let rows = block.len() / cols;
+    Tensor::from_data(TensorData::new(flat[block].to_vec(), [rows, cols]), device)
 }
 
 /// One LSTM step from fused pre-activations `gates` = [i | f | g | o] (each `hd` wide)
@@ -63,19 +62,18 @@ impl<B: Backend> FusedLstm<B> {
     pub fn from_flat(shape: NetShape, flat: &[f32], device: &B::Device) -> Self {
         assert_eq!(flat.len(), shape.param_count(), "flat parameter length");
         let g = 4 * shape.hidden;
-        let mut at = 0;
+        // Blocks in flat order: w_ih, w_hh, b per layer, then w_out, b_out.
+        let blocks = shape.blocks();
+        let at = |i: usize, cols: usize| tensor(flat, blocks[i].clone(), cols, device);
         let layers = (0..shape.layers)
-            .map(|l| {
-                let d = if l == 0 { shape.input } else { shape.hidden };
-                LayerTensors {
-                    w_ih: tensor(flat, &mut at, d, g, device),
-                    w_hh: tensor(flat, &mut at, shape.hidden, g, device),
-                    b: tensor(flat, &mut at, 1, g, device),
-                }
+            .map(|l| LayerTensors {
+                w_ih: at(3 * l, g),
+                w_hh: at(3 * l + 1, g),
+                b: at(3 * l + 2, g),
             })
             .collect();
-        let w_out = tensor(flat, &mut at, shape.hidden, shape.outputs, device);
-        let b_out = tensor(flat, &mut at, 1, shape.outputs, device);
+        let head = 3 * shape.layers;
+        let (w_out, b_out) = (at(head, shape.outputs), at(head + 1, shape.outputs));
         FusedLstm {
             shape,
             layers,
