@@ -55,12 +55,20 @@ pub fn flood_labels(n: usize, mut neighbours: impl FnMut(usize, &mut Vec<usize>)
 pub struct KnnGraph {
     spans: Vec<[u32; 2]>,
     items: Vec<(u32, f32)>,
+    /// The most neighbours a point was given room for.
+    k: usize,
 }
 
 impl KnnGraph {
     /// Number of points.
     pub fn len(&self) -> usize {
         self.spans.len()
+    }
+
+    /// The most neighbours a point can have: a point with fewer lists every point within
+    /// the radius.
+    pub fn k(&self) -> usize {
+        self.k
     }
 
     /// Whether the graph has no points.
@@ -110,6 +118,8 @@ pub fn radius_knn(points: &[[f32; 3]], k: usize, radius_m: f64) -> KnnGraph {
     starts.push(keyed.len());
     let r2 = cell * cell;
     let n_pts = keyed.len();
+    // No point has more than n - 1 neighbours: rows no longer than that, however large k.
+    let k = k.min(n_pts.saturating_sub(1));
     // Each point's k best so far (see `offer`).
     let mut best = vec![u64::MAX; n_pts.saturating_mul(k)];
     // Every pair within the radius, found once: each cell against itself and the 13 of its
@@ -156,6 +166,7 @@ pub fn radius_knn(points: &[[f32; 3]], k: usize, radius_m: f64) -> KnnGraph {
     let mut graph = KnnGraph {
         spans: vec![[0, 0]; points.len()],
         items: Vec::with_capacity(best.len()),
+        k,
     };
     for m in 0..n_pts {
         let from = graph.items.len() as u32;
@@ -173,7 +184,8 @@ pub fn radius_knn(points: &[[f32; 3]], k: usize, radius_m: f64) -> KnnGraph {
 /// A candidate neighbour as one word, distance² above the input index: a non-negative
 /// float's bits order as the float does, so words order as (distance, index), and ties go
 /// to the lower index, which keeps the graph independent of the grid. `u64::MAX` is an
-/// empty slot, after every candidate (no distance within the radius has those bits).
+/// empty slot, after every candidate: its upper word would be a negative NaN, and a
+/// distance² is never negative.
 fn rank(d2: f32, index: u32) -> u64 {
     ((d2.to_bits() as u64) << 32) | index as u64
 }
@@ -237,22 +249,29 @@ mod tests {
             .collect();
         // Duplicates tie on distance (the lower index goes first); a NaN point is nobody's.
         pts.extend_from_slice(&[pts[3], pts[3], pts[17], [f32::NAN, 0.0, 0.0]]);
-        let (k, r) = (8, 0.025);
-        let got = radius_knn(&pts, k, r);
-        for (i, p) in pts.iter().enumerate() {
-            let mut want: Vec<(f32, u32)> = pts
-                .iter()
-                .enumerate()
-                .filter(|&(j, q)| j != i && p.iter().chain(q).all(|v| v.is_finite()))
-                .map(|(j, q)| (dist2(p, q), j as u32))
-                .filter(|&(d2, _)| d2 <= (r * r) as f32)
-                .collect();
-            want.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-            want.truncate(k);
-            let got_idx: Vec<u32> = got.of(i).iter().map(|n| n.0).collect();
-            let want_idx: Vec<u32> = want.iter().map(|n| n.1).collect();
-            assert_eq!(got_idx, want_idx, "point {i}");
+        let r = 0.025;
+        // k = usize::MAX asks for every point within the radius; rows stay n - 1 long over
+        // the n finite points.
+        for k in [1, 8, usize::MAX] {
+            let got = radius_knn(&pts, k, r);
+            assert_eq!(got.k(), k.min(pts.len() - 2));
+            for (i, p) in pts.iter().enumerate() {
+                let mut want: Vec<(f32, u32)> = pts
+                    .iter()
+                    .enumerate()
+                    .filter(|&(j, q)| j != i && p.iter().chain(q).all(|v| v.is_finite()))
+                    .map(|(j, q)| (dist2(p, q), j as u32))
+                    .filter(|&(d2, _)| d2 <= (r * r) as f32)
+                    .collect();
+                want.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+                want.truncate(k);
+                let got_idx: Vec<u32> = got.of(i).iter().map(|n| n.0).collect();
+                let want_idx: Vec<u32> = want.iter().map(|n| n.1).collect();
+                assert_eq!(got_idx, want_idx, "k {k}, point {i}");
+            }
         }
+        let k = 8;
+        let got = radius_knn(&pts, k, r);
         assert!(got.of(pts.len() - 1).is_empty(), "the NaN point has no neighbours");
         assert!(
             got.of(3).iter().take(2).all(|n| n.1 == 0.0),

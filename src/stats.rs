@@ -9,8 +9,8 @@ pub fn quantile(values: &[f64], q: f64) -> Option<f64> {
     }
     let pos = q.clamp(0.0, 1.0) * (v.len() - 1) as f64;
     let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
-    // Two order statistics, selected rather than sorted for: the estimators take several
-    // medians of a few hundred lengths every frame.
+    // Two order statistics are selected, not the whole slice sorted: the estimators take
+    // several medians of a few hundred lengths every frame.
     let (_, &mut a, above) = v.select_nth_unstable_by(lo, f64::total_cmp);
     if lo == hi {
         return Some(a);
@@ -52,14 +52,16 @@ mod tests {
             state = state
                 .wrapping_mul(6364136223846793005)
                 .wrapping_add(1442695040888963407);
-            (state >> 40) as f64 / 1024.0
+            (state >> 40) as f64 / (1u64 << 24) as f64
         };
         for n in [1usize, 2, 3, 10, 101, 300] {
-            // Duplicates, an infinity and a NaN among them.
+            // Duplicates (eight values), both zeros, an infinity and a NaN among them.
             let mut v: Vec<f64> = (0..n).map(|_| (next() * 8.0).floor()).collect();
-            if n > 2 {
+            if n > 4 {
                 v[1] = f64::INFINITY;
                 v[2] = f64::NAN;
+                v[3] = -0.0;
+                v[4] = 0.0;
             }
             for q in [0.0, 0.1, 0.25, 0.5, 0.9, 0.99, 1.0] {
                 let (got, want) = (quantile(&v, q), sorted_quantile(&v, q));

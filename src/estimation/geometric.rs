@@ -244,7 +244,8 @@ impl GeometricEstimator {
         }
         let shape = (lo, hi, gap);
         let evidence = run(m, k_max, shape, (f64::NEG_INFINITY, 0.0), log_add, |x, c| x + ratios[c]);
-        // The number of placements is a whole number well inside f64's exact range.
+        // The number of placements is a whole number, exact in f64 for these sizes (at most
+        // C(m, 5) for m in the hundreds, far below 2⁵³).
         let count: Vec<f64> = run(m, k_max, shape, (0.0, 1.0), |a, b| a + b, |x, _| x)
             .into_iter()
             .map(f64::ln)
@@ -778,11 +779,11 @@ fn geodesic_from_base(
     let mut reverse: Vec<Vec<(u32, f64)>> = vec![Vec::new(); neighbours.len()];
     for i in 0..neighbours.len() {
         for &(j, w) in neighbours.of(i) {
-            // j lists i when it lists fewer than k (every point within the radius) or i is
-            // nearer than its farthest; only a tie with the farthest needs the list read.
+            // j lists i when its list is not full (it then holds every point within the
+            // radius) or i is nearer than its farthest; only a tie needs the list read.
             let theirs = neighbours.of(j as usize);
             let listed = match theirs.last() {
-                Some(&(_, far)) if theirs.len() >= cfg.neighbours => {
+                Some(&(_, far)) if theirs.len() >= neighbours.k() => {
                     w < far || (w == far && theirs.iter().any(|&(m, _)| m as usize == i))
                 }
                 _ => true,
@@ -864,7 +865,8 @@ fn geodesic_from_base(
     };
     walk(&mut heap, &mut dist, &mut bridges);
     settle(&mut heap, &mut dist, &mut bridges);
-    // Bridges stay inside a component, so when every point is reached there was one.
+    // Bridges stay inside a component, so when every point is reached, every component is
+    // already joined.
     if dist.iter().all(|d| d.is_finite()) {
         return Some((dist, contacts));
     }
