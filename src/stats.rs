@@ -47,16 +47,11 @@ mod tests {
 
     #[test]
     fn quantiles_match_the_sorted_definition() {
-        let mut state = 7u64;
-        let mut next = || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (state >> 40) as f64 / (1u64 << 24) as f64
-        };
+        use crate::rng::Draw;
+        let mut rng = crate::rng::stream(7, 0);
         for n in [1usize, 2, 3, 10, 101, 300] {
             // Duplicates (eight values), both zeros, an infinity and a NaN among them.
-            let mut v: Vec<f64> = (0..n).map(|_| (next() * 8.0).floor()).collect();
+            let mut v: Vec<f64> = (0..n).map(|_| rng.int_in(0, 7) as f64).collect();
             if n > 4 {
                 v[1] = f64::INFINITY;
                 v[2] = f64::NAN;
