@@ -311,10 +311,9 @@ impl GeometricEstimator {
         (self.cfg.min_joint_spacing_m / self.cfg.bin_m).round().max(1.0) as usize
     }
 
-    /// The chain under `n` links given joint cells `placement`.
-    fn hypothesis(&self, n: u32, placement: Option<&[usize]>) -> Hypothesis {
+    /// The chain under `n` links given joint cells `placement` and the tip's arc length.
+    fn hypothesis(&self, n: u32, placement: Option<&[usize]>, tip_arc: f64) -> Hypothesis {
         let bin = self.cfg.bin_m;
-        let tip_arc = median(&self.tip_arcs).unwrap_or(self.arc_max);
         let Some(cells) = placement else {
             // No placement fits: spread the arc evenly.
             let l = tip_arc / n as f64;
@@ -473,10 +472,12 @@ impl Estimator for GeometricEstimator {
             })
             .collect();
         let placements = self.best_placements(&ratios, k_max);
+        // One tip for every hypothesis.
+        let tip_arc = median(&self.tip_arcs).unwrap_or(self.arc_max);
         let hypotheses = (0..k as u32)
             .map(|i| {
                 let n = self.min_links + i;
-                self.hypothesis(n, placements[n as usize - 1].as_deref())
+                self.hypothesis(n, placements[n as usize - 1].as_deref(), tip_arc)
             })
             .collect();
         Estimate {
