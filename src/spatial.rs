@@ -144,14 +144,14 @@ pub fn radius_knn(points: &[[f32; 3]], k: usize, radius_m: f64) -> KnnGraph {
                 let (px, py, pz) = (xs[m], ys[m], zs[m]);
                 // The rest of its own cell, then the later cells.
                 for (a, b) in std::iter::once((m + 1, end)).chain(runs.iter().copied()) {
-                    // Distances first, in a loop that vectorises; the same sums as `dist2`.
+                    // Distances first, in a loop that vectorises.
                     near.clear();
                     near.extend(
                         xs[a..b]
                             .iter()
                             .zip(&ys[a..b])
                             .zip(&zs[a..b])
-                            .map(|((x, y), z)| (px - x).powi(2) + (py - y).powi(2) + (pz - z).powi(2)),
+                            .map(|((x, y), z)| sum_sq(px - x, py - y, pz - z)),
                     );
                     for (n, &d2) in near.iter().enumerate() {
                         if d2 <= r2 {
@@ -208,7 +208,14 @@ fn offer(row: &mut [u64], c: u64) {
 
 /// Squared distance between two points.
 pub fn dist2(a: &[f32; 3], b: &[f32; 3]) -> f32 {
-    (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)
+    sum_sq(a[0] - b[0], a[1] - b[1], a[2] - b[2])
+}
+
+/// x² + y² + z², summed in that order: `dist2` and `radius_knn`'s per-axis loop share it,
+/// so both give the same bits.
+#[inline(always)]
+fn sum_sq(x: f32, y: f32, z: f32) -> f32 {
+    x.powi(2) + y.powi(2) + z.powi(2)
 }
 
 /// Bias that makes a cell coordinate non-negative, so packed keys sort as (x, y, z).
