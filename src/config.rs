@@ -85,6 +85,22 @@ pub struct GeometricConfig {
     pub joint_corner_prior: [f64; 2],
     /// Exponent on each frame's evidence: consecutive frames are far from independent.
     pub evidence_weight: f64,
+    /// Frames between the two centre curves compared for a motion onset (where the still,
+    /// proximal part of the arm ends and the moving part begins: a joint that moved).
+    pub motion_lag_frames: usize,
+    /// Displacement between the compared curves that marks a moving part, metres.
+    pub onset_moving_m: f64,
+    /// Displacement below which a part counts as still, metres.
+    pub onset_still_m: f64,
+    /// Arc distance within which a curve point is matched to the earlier curve, metres.
+    pub onset_window_m: f64,
+    /// Beta prior (a, b) over the share of onset frames a joint that moved starts.
+    pub joint_onset_prior: [f64; 2],
+    /// Beta prior (a, b) over the share of onset frames a stretch with no joint shows an
+    /// onset anyway (an occlusion, a walk that ran differently): b > a says rarely.
+    pub false_onset_prior: [f64; 2],
+    /// Prior probability that a joint moved at all while watched.
+    pub joint_moved_prior: f64,
     /// Divides the log-likelihoods handed to the belief: calibrated on a held-out corpus so
     /// that stated confidence matches accuracy (see README, "Results").
     pub temperature: f64,
@@ -583,6 +599,9 @@ impl Config {
             ("max_gap_m", g.max_gap_m),
             ("spill_reach", g.spill_reach),
             ("evidence_weight", g.evidence_weight),
+            ("onset_moving_m", g.onset_moving_m),
+            ("onset_still_m", g.onset_still_m),
+            ("onset_window_m", g.onset_window_m),
             ("match_tolerance_m", g.match_tolerance_m),
             ("temperature", g.temperature),
         ] {
@@ -601,6 +620,29 @@ impl Config {
             format!(
                 "geometric.false_corner_prior = {:?}: both must be >= 1",
                 g.false_corner_prior
+            )
+        })?;
+        for (k, v) in [
+            ("joint_onset_prior", g.joint_onset_prior),
+            ("false_onset_prior", g.false_onset_prior),
+        ] {
+            check(v.iter().all(|x| x.is_finite() && *x > 0.0), || {
+                format!("geometric.{k} = {v:?}: both must be > 0")
+            })?;
+        }
+        check(g.joint_moved_prior > 0.0 && g.joint_moved_prior < 1.0, || {
+            format!(
+                "geometric.joint_moved_prior = {}: must lie in (0, 1)",
+                g.joint_moved_prior
+            )
+        })?;
+        check(g.motion_lag_frames >= 1, || {
+            format!("geometric.motion_lag_frames = {}: must be >= 1", g.motion_lag_frames)
+        })?;
+        check(g.onset_still_m < g.onset_moving_m, || {
+            format!(
+                "geometric.onset_still_m = {} must be below onset_moving_m = {}",
+                g.onset_still_m, g.onset_moving_m
             )
         })?;
         check((0.0..=1.0).contains(&g.spill_ratio), || {

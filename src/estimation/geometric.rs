@@ -42,6 +42,10 @@ const CONTACT_MERGE_M: f64 = 0.08;
 const TIP_END_ON: f64 = 0.9;
 /// Largest link radius a cylinder fit may return, metres.
 const MAX_RADIUS_M: f64 = 0.25;
+/// The hinge fit's still part must lie below this fraction of `onset_still_m`: a part
+/// that drifts as a whole (a walk that ran differently) is no hinge. (Seed 7001, geometric:
+/// 79.0 / 79.0 / 78.7 % at 0.5 / 0.7 / 1.0.)
+const STILL_FLOOR: f64 = 0.7;
 /// Components this small are searched point by point rather than through a kd-tree.
 const BRUTE_FORCE_POINTS: usize = 32;
 
@@ -83,6 +87,8 @@ struct Axis {
 struct Cells {
     visible: Vec<u32>,
     corners: Vec<u32>,
+    /// Frames whose motion began (proximal part still, distal part moving) in this cell.
+    onsets: Vec<u32>,
 }
 
 /// Training-free chain estimator (see the module docs).
@@ -103,6 +109,10 @@ pub struct GeometricEstimator {
     /// Places on the support plane where the arm met it, with how many frames showed each:
     /// the base is the one that stays, a tip dipping to the plane comes and goes.
     contacts: Vec<Contact>,
+    /// Centre curves of the last `motion_lag_frames` fitted frames, oldest first.
+    recent: std::collections::VecDeque<Vec<(f64, V)>>,
+    /// Frames in which a motion onset was found.
+    onset_frames: u32,
 }
 
 /// A place where the arm meets the support plane, accumulated over frames.
@@ -126,6 +136,8 @@ impl GeometricEstimator {
             tip_arcs: Vec::new(),
             arc_ends: Vec::new(),
             contacts: Vec::new(),
+            recent: std::collections::VecDeque::new(),
+            onset_frames: 0,
         }
     }
 
@@ -160,6 +172,7 @@ impl GeometricEstimator {
         if self.cells.visible.len() < n {
             self.cells.visible.resize(n, 0);
             self.cells.corners.resize(n, 0);
+            self.cells.onsets.resize(n, 0);
         }
     }
 
@@ -180,6 +193,10 @@ impl GeometricEstimator {
         let reach = (self.cfg.spill_reach * self.cfg.min_joint_spacing_m / self.cfg.bin_m).round() as usize + 1;
         let ([pa, pb], [fa, fb]) = (self.cfg.joint_corner_prior, self.cfg.false_corner_prior);
         let (joint_norm, none_norm) = (ln_beta(pa, pb), ln_beta(fa, fb));
+        let ([ma, mb], [na, nb]) = (self.cfg.joint_onset_prior, self.cfg.false_onset_prior);
+        let (moving_norm, still_norm) = (ln_beta(ma, mb), ln_beta(na, nb));
+        let moved = self.cfg.joint_moved_prior;
+        let m = self.onset_frames as f64;
         self.cells
             .visible
             .iter()
@@ -194,7 +211,15 @@ impl GeometricEstimator {
                 // Beta(a, b) over the joint's corner rate, against the false-corner rate.
                 let joint = ln_beta(c + pa, v - c + pb) - joint_norm;
                 let none = ln_beta(c + fa, v - c + fb) - none_norm;
-                if spill { (joint - none).min(0.0) } else { joint - none }
+                let corner = if spill { (joint - none).min(0.0) } else { joint - none };
+                // Motion onsets: a joint that moved starts motion in a share of the frames
+                // with an onset; one that never moved looks like no joint. So "a joint here"
+                // is a mixture, and a cell without onsets costs a joint little.
+                let o = self.cells.onsets[i].min(self.onset_frames) as f64;
+                let moving = ln_beta(o + ma, m - o + mb) - moving_norm;
+                let still = ln_beta(o + na, m - o + nb) - still_norm;
+                let motion = log_add(moved.ln() + moving, (1.0 - moved).ln() + still) - still;
+                corner + motion
             })
             .collect()
     }
@@ -416,6 +441,25 @@ impl GeometricEstimator {
                 self.cells.corners[c] += 1;
             }
         }
+        let lag = self.cfg.motion_lag_frames.max(1);
+        if self.recent.len() >= lag
+            && let Some(s0) = self
+                .recent
+                .front()
+                .and_then(|old| motion_onset(&self.cfg, old, &ev.curve))
+        {
+            self.onset_frames += 1;
+            for c in 0..cells {
+                let s = (c as f64 + 0.5) * self.cfg.bin_m;
+                if (s - s0).abs() <= tol {
+                    self.cells.onsets[c] += 1;
+                }
+            }
+        }
+        self.recent.push_back(ev.curve);
+        while self.recent.len() > lag {
+            self.recent.pop_front();
+        }
         push_bounded(&mut self.fits, fit, self.cfg.history_frames);
     }
 }
@@ -429,6 +473,8 @@ struct FrameEvidence {
     corners: Vec<f64>,
     /// Centres of the places where the arm met the support plane.
     contacts: Vec<V>,
+    /// The centre curve: (arc length, centre) per filled bin, base to tip.
+    curve: Vec<(f64, V)>,
 }
 
 impl FrameEvidence {
@@ -739,6 +785,10 @@ fn fit_frame(
             spans,
             corners,
             contacts,
+            curve: valid
+                .iter()
+                .filter_map(|&k| centres[k].map(|c| (bin_arc(k), c)))
+                .collect(),
         },
     ))
 }
@@ -1095,6 +1145,79 @@ fn refine_circle(xy: &[(f64, f64)], start: V) -> V {
     c
 }
 
+/// Where motion begins along the arc between an earlier centre curve and this one: the
+/// proximal part stays put, everything past a moving joint is displaced in proportion to
+/// its distance from the joint (a hinge profile). `None` when nothing moved.
+fn motion_onset(cfg: &GeometricConfig, old: &[(f64, V)], new: &[(f64, V)]) -> Option<f64> {
+    let (hi, lo, window) = (cfg.onset_moving_m, cfg.onset_still_m, cfg.onset_window_m);
+    let mut prof: Vec<(f64, f64)> = Vec::with_capacity(new.len());
+    let mut first = 0;
+    for &(s, p) in new {
+        while first < old.len() && old[first].0 < s - window {
+            first += 1;
+        }
+        let mut best = f64::INFINITY;
+        for i in first..old.len() {
+            if old[i].0 > s + window {
+                break;
+            }
+            // Consecutive bins make a segment; across a gap only the point counts.
+            let d2 = match old.get(i + 1) {
+                Some(&(s1, q1)) if s1 - old[i].0 <= 0.03 => seg_dist2(p, old[i].1, q1),
+                _ => (p - old[i].1).norm_squared(),
+            };
+            best = best.min(d2);
+        }
+        if best.is_finite() {
+            prof.push((s, best.sqrt()));
+        }
+    }
+    let n = prof.len();
+    // The first point that moved, confirmed by the three after it (noise is one-off).
+    let start = (0..n).find(|&i| prof[i].1 > hi && prof[i..(i + 4).min(n)].iter().all(|x| x.1 > lo))?;
+    // A moving part is rigid and moves as a whole: most of what follows is displaced too.
+    // Some still part must come before it, or the whole curve moved (a different walk).
+    let rest = &prof[start..];
+    if (rest.iter().filter(|x| x.1 > lo).count() as f64) < 0.7 * rest.len() as f64 || start < 3 {
+        return None;
+    }
+    // Hinge fit D = c + k·max(0, s − s0) from 30 points before the first crossing to 10
+    // after: the displacement grows from the joint, so s0 sits before the crossing.
+    let (a, b) = (start.saturating_sub(30), (start + 10).min(n));
+    let w = &prof[a..b];
+    let mut best: Option<(f64, f64, f64)> = None;
+    for &(s0, _) in w.iter().take(start - a + 1) {
+        let (mut sx, mut sy, mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        for &(s, d) in w {
+            let x = (s - s0).max(0.0);
+            sx += x;
+            sy += d;
+            sxx += x * x;
+            sxy += x * d;
+            syy += d * d;
+        }
+        let m = w.len() as f64;
+        let det = m * sxx - sx * sx;
+        if det <= 0.0 {
+            continue;
+        }
+        let k = (m * sxy - sx * sy) / det;
+        let c = (sy - k * sx) / m;
+        let sse = syy - 2.0 * c * sy - 2.0 * k * sxy + m * c * c + 2.0 * c * k * sx + k * k * sxx;
+        if k > 0.0 && best.is_none_or(|(e, _, _)| sse < e) {
+            best = Some((sse, s0, c));
+        }
+    }
+    best.filter(|b| b.2 < STILL_FLOOR * lo).map(|(_, s0, _)| s0)
+}
+
+/// Squared distance from `p` to the segment `a`–`b`.
+fn seg_dist2(p: V, a: V, b: V) -> f64 {
+    let ab = b - a;
+    let t = ((p - a).dot(&ab) / ab.norm_squared().max(1e-12)).clamp(0.0, 1.0);
+    (p - (a + ab * t)).norm_squared()
+}
+
 /// Closest points of two axis lines, or `None` when they are parallel.
 fn closest_points(a: &Axis, b: &Axis) -> Option<(V, V)> {
     let w = a.point - b.point;
@@ -1376,6 +1499,52 @@ mod tests {
         );
         // A start it cannot improve on stays where it was.
         assert_eq!(refine_circle(&[(0.0, 0.0)], kasa), kasa);
+    }
+
+    /// A straight centre curve in 1 cm bins whose part past `s = 0.5` turns by `turn`.
+    fn hinged_curve(turn: f64, noise: &mut impl crate::rng::Draw, sigma: f64) -> Vec<(f64, V)> {
+        (0..100)
+            .map(|k| {
+                let s = k as f64 * 0.01;
+                let r = (s - 0.5).max(0.0);
+                let p = V::new(s.min(0.5) + r * turn.cos(), r * turn.sin(), 0.0);
+                let jitter = V::new(noise.uniform(-sigma, sigma), noise.uniform(-sigma, sigma), 0.0);
+                (s, p + jitter)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn motion_begins_at_the_joint_that_turned() {
+        let cfg = GeometricConfig::default();
+        let mut rng = crate::rng::stream(11, 0);
+        let old = hinged_curve(0.3, &mut rng, 0.002);
+        let new = hinged_curve(0.3 + 5f64.to_radians(), &mut rng, 0.002);
+        let s0 = motion_onset(&cfg, &old, &new).expect("an onset");
+        assert!((s0 - 0.5).abs() <= 0.03, "onset at {s0}");
+        // Noise alone, or the whole curve displaced alike, is no hinge.
+        let again = hinged_curve(0.3, &mut rng, 0.002);
+        assert_eq!(motion_onset(&cfg, &old, &again), None);
+        let shifted: Vec<_> = old.iter().map(|&(s, p)| (s, p + V::new(0.0, 0.0, 0.03))).collect();
+        assert_eq!(motion_onset(&cfg, &old, &shifted), None);
+    }
+
+    #[test]
+    fn onsets_that_recur_support_a_joint_and_their_absence_costs_little() {
+        let mut g = GeometricEstimator::new(GeometricConfig::default(), [2, 6]);
+        g.grow_cells(100);
+        g.cells.visible.fill(50);
+        let shape_only = g.cell_log_ratios();
+        g.onset_frames = 40;
+        g.cells.onsets[50] = 20;
+        let r: Vec<f64> = g
+            .cell_log_ratios()
+            .iter()
+            .zip(&shape_only)
+            .map(|(a, b)| a - b)
+            .collect();
+        assert!(r[50] > 5.0, "a cell with recurring onsets: {}", r[50]);
+        assert!(r[20] < 0.0 && r[20] > -1.0, "a cell without: {}", r[20]);
     }
 
     #[test]
