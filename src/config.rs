@@ -85,8 +85,8 @@ pub struct GeometricConfig {
     pub joint_corner_prior: [f64; 2],
     /// Exponent on each frame's evidence: consecutive frames are far from independent.
     pub evidence_weight: f64,
-    /// Frames between the two centre curves compared for a motion onset (where the still,
-    /// proximal part of the arm ends and the moving part begins: a joint that moved).
+    /// Fitted frames between the two centre curves compared for a motion onset (where the
+    /// still, proximal part of the arm ends and the moving part begins: a joint that moved).
     pub motion_lag_frames: usize,
     /// Displacement between the compared curves that marks a moving part, metres.
     pub onset_moving_m: f64,
@@ -626,8 +626,8 @@ impl Config {
             ("joint_onset_prior", g.joint_onset_prior),
             ("false_onset_prior", g.false_onset_prior),
         ] {
-            check(v.iter().all(|x| x.is_finite() && *x > 0.0), || {
-                format!("geometric.{k} = {v:?}: both must be > 0")
+            check(v.iter().all(|x| x.is_finite() && *x >= 1.0), || {
+                format!("geometric.{k} = {v:?}: both must be >= 1")
             })?;
         }
         check(g.joint_moved_prior > 0.0 && g.joint_moved_prior < 1.0, || {
@@ -636,9 +636,15 @@ impl Config {
                 g.joint_moved_prior
             )
         })?;
-        check(g.motion_lag_frames >= 1, || {
-            format!("geometric.motion_lag_frames = {}: must be >= 1", g.motion_lag_frames)
-        })?;
+        check(
+            g.motion_lag_frames >= 1 && g.motion_lag_frames <= g.history_frames,
+            || {
+                format!(
+                    "geometric.motion_lag_frames = {}: must lie in [1, history_frames = {}]",
+                    g.motion_lag_frames, g.history_frames
+                )
+            },
+        )?;
         check(g.onset_still_m < g.onset_moving_m, || {
             format!(
                 "geometric.onset_still_m = {} must be below onset_moving_m = {}",

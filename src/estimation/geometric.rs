@@ -109,7 +109,8 @@ pub struct GeometricEstimator {
     /// Places on the support plane where the arm met it, with how many frames showed each:
     /// the base is the one that stays, a tip dipping to the plane comes and goes.
     contacts: Vec<Contact>,
-    /// Centre curves of the last `motion_lag_frames` fitted frames, oldest first.
+    /// Centre curves of the last `motion_lag_frames` fitted frames, oldest first (frames
+    /// that gave no fit are skipped, so the lag spans them too).
     recent: std::collections::VecDeque<Vec<(f64, V)>>,
     /// Frames in which a motion onset was found.
     onset_frames: u32,
@@ -196,7 +197,7 @@ impl GeometricEstimator {
         let ([ma, mb], [na, nb]) = (self.cfg.joint_onset_prior, self.cfg.false_onset_prior);
         let (moving_norm, still_norm) = (ln_beta(ma, mb), ln_beta(na, nb));
         let moved = self.cfg.joint_moved_prior;
-        let m = self.onset_frames as f64;
+        let m = self.onset_frames as f64 * w;
         self.cells
             .visible
             .iter()
@@ -215,7 +216,7 @@ impl GeometricEstimator {
                 // Motion onsets: a joint that moved starts motion in a share of the frames
                 // with an onset; one that never moved looks like no joint. So "a joint here"
                 // is a mixture, and a cell without onsets costs a joint little.
-                let o = self.cells.onsets[i].min(self.onset_frames) as f64;
+                let o = self.cells.onsets[i] as f64 * w;
                 let moving = ln_beta(o + ma, m - o + mb) - moving_norm;
                 let still = ln_beta(o + na, m - o + nb) - still_norm;
                 let motion = log_add(moved.ln() + moving, (1.0 - moved).ln() + still) - still;
@@ -441,7 +442,7 @@ impl GeometricEstimator {
                 self.cells.corners[c] += 1;
             }
         }
-        let lag = self.cfg.motion_lag_frames.max(1);
+        let lag = self.cfg.motion_lag_frames;
         if self.recent.len() >= lag
             && let Some(s0) = self
                 .recent
@@ -1150,9 +1151,13 @@ fn refine_circle(xy: &[(f64, f64)], start: V) -> V {
 /// its distance from the joint (a hinge profile). `None` when nothing moved.
 fn motion_onset(cfg: &GeometricConfig, old: &[(f64, V)], new: &[(f64, V)]) -> Option<f64> {
     let (hi, lo, window) = (cfg.onset_moving_m, cfg.onset_still_m, cfg.onset_window_m);
+    let bins = |m: f64| (m / cfg.bin_m).round().max(1.0) as usize;
+    let (&(old_start, _), &(old_end, _)) = (old.first()?, old.last()?);
     let mut prof: Vec<(f64, f64)> = Vec::with_capacity(new.len());
     let mut first = 0;
-    for &(s, p) in new {
+    // Only where the earlier curve reaches: past its end, a part that came into view
+    // would read as displaced in proportion to its overhang, the shape of a hinge.
+    for &(s, p) in new.iter().filter(|&&(s, _)| s >= old_start && s <= old_end) {
         while first < old.len() && old[first].0 < s - window {
             first += 1;
         }
@@ -1163,7 +1168,7 @@ fn motion_onset(cfg: &GeometricConfig, old: &[(f64, V)], new: &[(f64, V)]) -> Op
             }
             // Consecutive bins make a segment; across a gap only the point counts.
             let d2 = match old.get(i + 1) {
-                Some(&(s1, q1)) if s1 - old[i].0 <= 0.03 => seg_dist2(p, old[i].1, q1),
+                Some(&(s1, q1)) if s1 - old[i].0 <= 3.0 * cfg.bin_m => seg_dist2(p, old[i].1, q1),
                 _ => (p - old[i].1).norm_squared(),
             };
             best = best.min(d2);
@@ -1174,16 +1179,17 @@ fn motion_onset(cfg: &GeometricConfig, old: &[(f64, V)], new: &[(f64, V)]) -> Op
     }
     let n = prof.len();
     // The first point that moved, confirmed by the three after it (noise is one-off).
-    let start = (0..n).find(|&i| prof[i].1 > hi && prof[i..(i + 4).min(n)].iter().all(|x| x.1 > lo))?;
+    let start = (0..n.saturating_sub(3)).find(|&i| prof[i].1 > hi && prof[i..i + 4].iter().all(|x| x.1 > lo))?;
     // A moving part is rigid and moves as a whole: most of what follows is displaced too.
     // Some still part must come before it, or the whole curve moved (a different walk).
     let rest = &prof[start..];
     if (rest.iter().filter(|x| x.1 > lo).count() as f64) < 0.7 * rest.len() as f64 || start < 3 {
         return None;
     }
-    // Hinge fit D = c + k·max(0, s − s0) from 30 points before the first crossing to 10
-    // after: the displacement grows from the joint, so s0 sits before the crossing.
-    let (a, b) = (start.saturating_sub(30), (start + 10).min(n));
+    // Hinge fit D = c + k·max(0, s − s0) from 30 cm before the first crossing to 9 cm
+    // after (in bins): the displacement grows from the joint, so s0 sits before the
+    // crossing. A break at the window's first point is the window's, not a hinge.
+    let (a, b) = (start.saturating_sub(bins(0.3)), (start + bins(0.1)).min(n));
     let w = &prof[a..b];
     let mut best: Option<(f64, f64, f64)> = None;
     for &(s0, _) in w.iter().take(start - a + 1) {
@@ -1208,7 +1214,8 @@ fn motion_onset(cfg: &GeometricConfig, old: &[(f64, V)], new: &[(f64, V)]) -> Op
             best = Some((sse, s0, c));
         }
     }
-    best.filter(|b| b.2 < STILL_FLOOR * lo).map(|(_, s0, _)| s0)
+    best.filter(|b| b.2 < STILL_FLOOR * lo && (a == 0 || b.1 > w[0].0))
+        .map(|(_, s0, _)| s0)
 }
 
 /// Squared distance from `p` to the segment `a`–`b`.
@@ -1527,6 +1534,46 @@ mod tests {
         assert_eq!(motion_onset(&cfg, &old, &again), None);
         let shifted: Vec<_> = old.iter().map(|&(s, p)| (s, p + V::new(0.0, 0.0, 0.03))).collect();
         assert_eq!(motion_onset(&cfg, &old, &shifted), None);
+        // A part that came into view past the earlier curve's end is no motion.
+        let shorter = &old[..70];
+        assert_eq!(motion_onset(&cfg, shorter, &again), None);
+        // Nor is a stray last point.
+        let mut spike = again.clone();
+        if let Some(last) = spike.last_mut() {
+            last.1.y += 0.05;
+        }
+        assert_eq!(motion_onset(&cfg, &old, &spike), None);
+    }
+
+    #[test]
+    fn frames_of_a_turning_joint_put_their_onsets_in_its_cell() {
+        let cfg = GeometricConfig::default();
+        let mut g = GeometricEstimator::new(cfg.clone(), [2, 6]);
+        let mut rng = crate::rng::stream(12, 0);
+        let frames = 10;
+        for k in 0..frames {
+            let curve = hinged_curve(0.3 + (2.0 * k as f64).to_radians(), &mut rng, 0.001);
+            let ev = FrameEvidence {
+                arc_max: 0.99,
+                spans: vec![[0.0, 0.99]],
+                corners: Vec::new(),
+                contacts: Vec::new(),
+                curve,
+            };
+            let fit = FrameFit {
+                index: k,
+                base: None,
+                tip: None,
+                vertices: Vec::new(),
+            };
+            g.fold(Some((fit, ev)));
+        }
+        // Every frame from the lag on compares curves 6° apart.
+        let expected = frames - cfg.motion_lag_frames as u32;
+        assert_eq!(g.onset_frames, expected);
+        let at = |c: usize| g.cells.onsets[c];
+        assert_eq!(at(50), expected, "onsets per cell: {:?}", g.cells.onsets);
+        assert_eq!(at(20) + at(80), 0);
     }
 
     #[test]
