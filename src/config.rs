@@ -610,19 +610,10 @@ impl Config {
         check(g.history_frames >= 1, || {
             format!("geometric.history_frames = {}: must be >= 1", g.history_frames)
         })?;
-        check(g.joint_corner_prior.iter().all(|v| v.is_finite() && *v >= 1.0), || {
-            format!(
-                "geometric.joint_corner_prior = {:?}: both must be >= 1",
-                g.joint_corner_prior
-            )
-        })?;
-        check(g.false_corner_prior.iter().all(|v| v.is_finite() && *v >= 1.0), || {
-            format!(
-                "geometric.false_corner_prior = {:?}: both must be >= 1",
-                g.false_corner_prior
-            )
-        })?;
+        // Beta priors: ln_beta's series holds for a, b >= 1.
         for (k, v) in [
+            ("joint_corner_prior", g.joint_corner_prior),
+            ("false_corner_prior", g.false_corner_prior),
             ("joint_onset_prior", g.joint_onset_prior),
             ("false_onset_prior", g.false_onset_prior),
         ] {
