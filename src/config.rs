@@ -65,6 +65,12 @@ pub struct GeometricConfig {
     pub min_corner_deg: f64,
     /// Arc distance within which a corner supports a joint cell, metres.
     pub corner_tolerance_m: f64,
+    /// Two corners within `fold_span_m` that together turn the centre curve by more than
+    /// this are one sharp fold: the earlier is where the walk crossed to the far link, not
+    /// a joint, and counts for no cell. Degrees; 180 turns the rule off.
+    pub fold_deg: f64,
+    /// Arc distance within which two corners can be one fold, metres.
+    pub fold_span_m: f64,
     /// Arc length kept clear of each corner when fitting a link's axis, metres.
     pub link_margin_m: f64,
     /// Closest two joints (or a joint and the base or tip) may be along the chain, metres.
@@ -594,6 +600,7 @@ impl Config {
             ("window_m", g.window_m),
             ("min_corner_deg", g.min_corner_deg),
             ("corner_tolerance_m", g.corner_tolerance_m),
+            ("fold_span_m", g.fold_span_m),
             ("link_margin_m", g.link_margin_m),
             ("min_joint_spacing_m", g.min_joint_spacing_m),
             ("max_gap_m", g.max_gap_m),
@@ -641,6 +648,9 @@ impl Config {
                 "geometric.onset_still_m = {} must be below onset_moving_m = {}",
                 g.onset_still_m, g.onset_moving_m
             )
+        })?;
+        check(g.fold_deg > 0.0 && g.fold_deg <= 180.0, || {
+            format!("geometric.fold_deg = {}: must lie in (0, 180]", g.fold_deg)
         })?;
         check((0.0..=1.0).contains(&g.spill_ratio), || {
             format!("geometric.spill_ratio = {}: must lie in [0, 1]", g.spill_ratio)
@@ -692,6 +702,14 @@ mod tests {
         let bad = DEFAULT_TOML.replace("k_min = 5", "k_min = 50");
         let e = Config::from_toml_str(&bad).unwrap_err().to_string();
         assert!(e.contains("skeleton.k_min"), "{e}");
+        for (from, to, key) in [
+            ("fold_deg = 130.0", "fold_deg = 200.0", "geometric.fold_deg"),
+            ("fold_span_m = 0.15", "fold_span_m = 0.0", "geometric.fold_span_m"),
+        ] {
+            assert!(DEFAULT_TOML.contains(from), "{from}");
+            let e = Config::from_toml_str(&DEFAULT_TOML.replace(from, to)).unwrap_err().to_string();
+            assert!(e.contains(key), "{e}");
+        }
     }
 
     #[test]

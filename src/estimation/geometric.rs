@@ -691,6 +691,28 @@ fn fit_frame(
     };
     let corner_bins: Vec<usize> = breaks[1..breaks.len() - 1].iter().map(|&b| valid[b]).collect();
     let corners: Vec<f64> = breaks[1..breaks.len() - 1].iter().map(|&b| bin_arc(valid[b])).collect();
+    // A sharp fold brings the two links' surfaces within an edge of each other before the
+    // joint, so the walk reaches the far link early and the centre curve cuts across: a
+    // second corner 5-12 cm before the joint's own (seed 7001, frames bent past 120°). Of
+    // two corners that close which together turn the curve past `fold_deg`, the earlier is
+    // the fold's, not a joint. The breaks stay: the axes still end at them.
+    let fold = (cfg.fold_deg.to_radians(), cfg.fold_span_m);
+    let folded: Vec<bool> = (0..corners.len())
+        .map(|i| {
+            // Corner i is break i + 1; its partner is the next corner.
+            let w = i + 1;
+            w + 2 < breaks.len()
+                && corners[i + 1] - corners[i] <= fold.1
+                && match (
+                    chord(&(breaks[w - 1]..=breaks[w]).map(c_at).collect::<Vec<_>>()),
+                    chord(&(breaks[w + 1]..=breaks[w + 2]).map(c_at).collect::<Vec<_>>()),
+                ) {
+                    (Some(a), Some(b)) => a.angle(&b) > fold.0,
+                    _ => false,
+                }
+        })
+        .collect();
+    let evidence_corners: Vec<f64> = corners.iter().zip(&folded).filter(|x| !x.1).map(|x| *x.0).collect();
     let poly_max = poly_arc[poly_arc.len() - 1];
     // Spans where a corner could have shown: runs of filled bins, less min_len at each end.
     let max_gap = ((cfg.max_gap_m / bin).round() as usize).max(1);
@@ -784,7 +806,7 @@ fn fit_frame(
         FrameEvidence {
             arc_max: poly_max,
             spans,
-            corners,
+            corners: evidence_corners,
             contacts,
             curve: valid
                 .iter()
@@ -1318,14 +1340,8 @@ mod tests {
 
     /// Surface points of a bent arm whose tip comes down to touch the support plane
     /// (z = 0), away from the base at the origin; returns the points and the tip.
-    fn arm_touching_the_plane() -> (Vec<P>, V) {
-        let corners = [
-            V::zeros(),
-            V::new(0.0, 0.0, 0.4),
-            V::new(0.35, 0.0, 0.4),
-            V::new(0.35, 0.0, 0.0),
-        ];
-        let r = 0.03;
+    /// Surface points of a tube of radius `r` along the polyline `corners` (z ≥ 0 only).
+    fn tube(corners: &[V], r: f64) -> Vec<P> {
         let mut pts = Vec::new();
         for w in corners.windows(2) {
             let (a, b) = (w[0], w[1]);
@@ -1343,7 +1359,74 @@ mod tests {
                 }
             }
         }
-        (pts, corners[3])
+        pts
+    }
+
+    fn arm_touching_the_plane() -> (Vec<P>, V) {
+        let corners = [
+            V::zeros(),
+            V::new(0.0, 0.0, 0.4),
+            V::new(0.35, 0.0, 0.4),
+            V::new(0.35, 0.0, 0.0),
+        ];
+        (tube(&corners, 0.03), corners[3])
+    }
+
+    /// The side of a two-link tube (0.5 m up, then 0.4 m bent by `bend_deg` in the x-z plane)
+    /// that a camera off to the side sees; the joint sits at arc 0.5 m.
+    fn bent_arm_seen_from_the_side(bend_deg: f64) -> Vec<P> {
+        let bend = bend_deg.to_radians();
+        let joint = V::new(0.0, 0.0, 0.5);
+        let axis = [V::zeros(), joint, joint + V::new(bend.sin(), 0.0, bend.cos()) * 0.4];
+        let camera = V::new(0.3, -2.0, 0.5);
+        // Points whose outward normal faces the camera.
+        tube(&axis, 0.03)
+            .into_iter()
+            .filter(|p| {
+                let q = v3(p);
+                let on = |a: V, b: V| a + (b - a) * ((q - a).dot(&(b - a)) / (b - a).norm_squared()).clamp(0.0, 1.0);
+                let c = [on(axis[0], axis[1]), on(axis[1], axis[2])]
+                    .into_iter()
+                    .min_by(|x, y| (q - x).norm().total_cmp(&(q - y).norm()))
+                    .unwrap_or(q);
+                (q - c).dot(&(camera - q)) > 0.0
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_corner_a_sharp_fold_adds_before_its_joint_counts_for_nothing() {
+        let support = Plane {
+            normal: [0.0, 0.0, 1.0],
+            offset: 0.0,
+        };
+        let mut cfg = crate::config::Config::default().geometric;
+        let corners = |cfg: &GeometricConfig, bend: f64| {
+            let (_, ev) = fit_frame(cfg, 0, &bent_arm_seen_from_the_side(bend), support, None).unwrap();
+            ev.corners
+        };
+        // Folded by 150°, the surfaces meet about 15 cm before the joint (arc 0.5 m): the
+        // walk crosses there, and the curve turns twice before the joint.
+        cfg.fold_deg = 180.0;
+        let unruled = corners(&cfg, 150.0);
+        let near = |c: &[f64]| {
+            c.iter()
+                .copied()
+                .filter(|s| (0.3..0.55).contains(s))
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(near(&unruled).len(), 2, "two corners at the fold: {unruled:?}");
+        cfg.fold_deg = 130.0;
+        let ruled = corners(&cfg, 150.0);
+        assert_eq!(near(&ruled), near(&unruled)[1..], "only the later is kept: {ruled:?}");
+        // A right angle is no fold: the rule leaves its corners alone.
+        let right = corners(&cfg, 90.0);
+        cfg.fold_deg = 180.0;
+        assert_eq!(right, corners(&cfg, 90.0));
+        assert!(
+            right.iter().any(|s| (s - 0.5).abs() < 0.05),
+            "the right angle's corner: {right:?}"
+        );
     }
 
     #[test]
