@@ -83,6 +83,10 @@ pub struct GeometricConfig {
     pub spill_ratio: f64,
     /// Reach of the spill-over test, in units of `min_joint_spacing_m`.
     pub spill_reach: f64,
+    /// Beta prior (a, b) over how often a stretch next to a joint (within the spill reach)
+    /// shows a corner that belongs to that joint: two joints that close are credited only
+    /// the corners such spill-over would not explain.
+    pub spill_corner_prior: [f64; 2],
     /// Beta prior (a, b) over how often a stretch of link with no joint shows a corner
     /// anyway (noise, occlusion edges): b > a says rarely.
     pub false_corner_prior: [f64; 2],
@@ -621,6 +625,7 @@ impl Config {
         for (k, v) in [
             ("joint_corner_prior", g.joint_corner_prior),
             ("false_corner_prior", g.false_corner_prior),
+            ("spill_corner_prior", g.spill_corner_prior),
             ("joint_onset_prior", g.joint_onset_prior),
             ("false_onset_prior", g.false_onset_prior),
         ] {
@@ -707,7 +712,9 @@ mod tests {
             ("fold_span_m = 0.15", "fold_span_m = 0.0", "geometric.fold_span_m"),
         ] {
             assert!(DEFAULT_TOML.contains(from), "{from}");
-            let e = Config::from_toml_str(&DEFAULT_TOML.replace(from, to)).unwrap_err().to_string();
+            let e = Config::from_toml_str(&DEFAULT_TOML.replace(from, to))
+                .unwrap_err()
+                .to_string();
             assert!(e.contains(key), "{e}");
         }
     }

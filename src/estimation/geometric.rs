@@ -182,7 +182,10 @@ impl GeometricEstimator {
     /// Corners scatter around a joint (rounded bends, folds), so a cell whose corner rate
     /// is below half a stronger cell's within `min_joint_spacing_m` is spill-over
     /// from that joint and may not host one of its own.
-    fn cell_log_ratios(&self) -> Vec<f64> {
+    ///
+    /// Also per cell: how much better its corners are explained as another joint's
+    /// spill-over (`spill_corner_prior`) than as no joint at all, never below 0.
+    fn cell_log_ratios(&self) -> (Vec<f64>, Vec<f64>) {
         let w = self.cfg.evidence_weight;
         let rate: Vec<f64> = self
             .cells
@@ -191,14 +194,18 @@ impl GeometricEstimator {
             .zip(&self.cells.corners)
             .map(|(&v, &c)| if v > 0 { c as f64 / v as f64 } else { 0.0 })
             .collect();
-        let reach = (self.cfg.spill_reach * self.cfg.min_joint_spacing_m / self.cfg.bin_m).round() as usize + 1;
+        let reach = self.reach_cells();
         let ([pa, pb], [fa, fb]) = (self.cfg.joint_corner_prior, self.cfg.false_corner_prior);
         let (joint_norm, none_norm) = (ln_beta(pa, pb), ln_beta(fa, fb));
         let ([ma, mb], [na, nb]) = (self.cfg.joint_onset_prior, self.cfg.false_onset_prior);
         let (moving_norm, still_norm) = (ln_beta(ma, mb), ln_beta(na, nb));
         let moved = self.cfg.joint_moved_prior;
         let m = self.onset_frames as f64 * w;
-        self.cells
+        let [sa, sb] = self.cfg.spill_corner_prior;
+        let spill_norm = ln_beta(sa, sb);
+        let mut excess = Vec::with_capacity(rate.len());
+        let ratios = self
+            .cells
             .visible
             .iter()
             .zip(&self.cells.corners)
@@ -212,6 +219,7 @@ impl GeometricEstimator {
                 // Beta(a, b) over the joint's corner rate, against the false-corner rate.
                 let joint = ln_beta(c + pa, v - c + pb) - joint_norm;
                 let none = ln_beta(c + fa, v - c + fb) - none_norm;
+                excess.push((ln_beta(c + sa, v - c + sb) - spill_norm - none).max(0.0));
                 let corner = if spill { (joint - none).min(0.0) } else { joint - none };
                 // Motion onsets: a joint that moved starts motion in a share of the frames
                 // with an onset; one that never moved looks like no joint. So "a joint here"
@@ -222,29 +230,39 @@ impl GeometricEstimator {
                 let motion = log_add(moved.ln() + moving, (1.0 - moved).ln() + still) - still;
                 corner + motion
             })
-            .collect()
+            .collect();
+        (ratios, excess)
     }
 
     /// Log marginal likelihood per joint count 0..=k_max over placements in `cells`
     /// (sum over placements, spacing enforced), less the log number of placements.
-    fn placement_evidence(&self, ratios: &[f64], k_max: usize) -> Vec<f64> {
+    /// Two joints at cells p and c within the spill reach pay `-min(excess[p], excess[c])`
+    /// on top (`excess` as `cell_log_ratios` gives it; empty for none).
+    fn placement_evidence(&self, ratios: &[f64], excess: &[f64], k_max: usize) -> Vec<f64> {
         let gap = self.gap_cells();
+        let reach = self.reach_cells().max(gap);
         let m = ratios.len();
         // Joints keep `gap` cells from the base and from the tip too.
         let lo = gap.min(m);
         let hi = m.saturating_sub(gap);
-        // f[c][k]: the sum over placements of k joints in cells < c, as `zero`, `one`,
-        // `add` and `times(x, c)` (x with a joint at cell c) define it; flat, row c at c·w.
+        // f[c][k]: the sum over placements of k joints in cells < c; g[c][k]: those whose
+        // last joint is at c. Sums and products are `add` and `times(x, c)` (x with a
+        // joint at cell c); `near(x, p, c)` joins a last joint at p to one at c within the
+        // reach, and is the identity wherever `plain(c)`; flat, row c at c·w.
+        #[allow(clippy::too_many_arguments)]
         fn run(
             m: usize,
             k_max: usize,
-            (lo, hi, gap): (usize, usize, usize),
+            (lo, hi, gap, reach): (usize, usize, usize, usize),
             (zero, one): (f64, f64),
             add: impl Fn(f64, f64) -> f64,
             times: impl Fn(f64, usize) -> f64,
+            near: impl Fn(f64, usize, usize) -> f64,
+            plain: impl Fn(usize) -> bool,
         ) -> Vec<f64> {
             let w = k_max + 1;
             let mut f = vec![zero; (m + 1) * w];
+            let mut g = vec![zero; m * w];
             for row in f.chunks_exact_mut(w) {
                 row[0] = one;
             }
@@ -252,84 +270,135 @@ impl GeometricEstimator {
                 for k in 1..=k_max {
                     let skip = f[c * w + k];
                     let take = if c >= lo && c < hi {
-                        let before = if c + 1 > gap {
-                            f[(c + 1 - gap) * w + k - 1]
-                        } else if k == 1 {
+                        let before = if k == 1 {
                             one
+                        } else if plain(c) {
+                            // Every placement of k - 1 joints that ends `gap` cells before.
+                            if c + 1 > gap {
+                                f[(c + 1 - gap) * w + k - 1]
+                            } else {
+                                zero
+                            }
                         } else {
-                            zero
+                            // Predecessors beyond the reach, then those within it.
+                            let first = (c + 1).saturating_sub(reach);
+                            let mut x = f[first * w + k - 1];
+                            if c >= gap {
+                                for p in first..=c - gap {
+                                    x = add(x, near(g[p * w + k - 1], p, c));
+                                }
+                            }
+                            x
                         };
                         times(before, c)
                     } else {
                         zero
                     };
+                    g[c * w + k] = take;
                     f[(c + 1) * w + k] = add(skip, take);
                 }
             }
             f.split_off(m * w)
         }
-        let shape = (lo, hi, gap);
-        let evidence = run(m, k_max, shape, (f64::NEG_INFINITY, 0.0), log_add, |x, c| x + ratios[c]);
+        let shape = (lo, hi, gap, reach);
+        let penalty = |c: usize| excess.get(c).copied().unwrap_or(0.0);
+        let evidence = run(
+            m,
+            k_max,
+            shape,
+            (f64::NEG_INFINITY, 0.0),
+            log_add,
+            |x, c| x + ratios[c],
+            |x, p, c| x - penalty(p).min(penalty(c)),
+            |c| penalty(c) == 0.0,
+        );
         // The number of placements is a whole number, exact in f64 for these sizes (at most
         // C(m, 5) for m in the hundreds, far below 2⁵³).
-        let count: Vec<f64> = run(m, k_max, shape, (0.0, 1.0), |a, b| a + b, |x, _| x)
-            .into_iter()
-            .map(f64::ln)
-            .collect();
+        let count: Vec<f64> = run(
+            m,
+            k_max,
+            shape,
+            (0.0, 1.0),
+            |a, b| a + b,
+            |x, _| x,
+            |x, _, _| x,
+            |_| true,
+        )
+        .into_iter()
+        .map(f64::ln)
+        .collect();
         evidence.iter().zip(&count).map(|(e, n)| e - n).collect()
     }
 
     /// The most likely placement of every joint count `0..=k_max` (cell indices, base to
-    /// tip; `None` where that many joints do not fit). One table serves every count: the
-    /// best score of `j` joints in the first `c` cells does not depend on how many follow.
-    fn best_placements(&self, ratios: &[f64], k_max: usize) -> Vec<Option<Vec<usize>>> {
+    /// tip; `None` where that many joints do not fit), with `excess` as in
+    /// `placement_evidence`. One table serves every count: the best score of `j` joints
+    /// in the first `c` cells does not depend on how many follow.
+    fn best_placements(&self, ratios: &[f64], excess: &[f64], k_max: usize) -> Vec<Option<Vec<usize>>> {
+        const NONE: usize = usize::MAX;
         let gap = self.gap_cells();
+        let reach = self.reach_cells().max(gap);
         let m = ratios.len();
         let (lo, hi) = (gap.min(m), m.saturating_sub(gap));
-        // g[c][j]: best score of j joints in cells < c, with the last joint's cell.
-        let mut g = vec![vec![(f64::NEG_INFINITY, usize::MAX); k_max + 1]; m + 1];
-        for row in g.iter_mut() {
-            row[0] = (0.0, usize::MAX);
+        // best[c][j]: best score of j joints in cells < c, with its last joint's cell;
+        // last[c][j]: best score of j joints whose last is at c, with the one before.
+        // Flat, row c at c·w.
+        let w = k_max + 1;
+        let mut best = vec![(f64::NEG_INFINITY, NONE); (m + 1) * w];
+        let mut last = vec![(f64::NEG_INFINITY, NONE); m * w];
+        for row in best.chunks_exact_mut(w) {
+            row[0] = (0.0, NONE);
         }
+        let penalty = |c: usize| excess.get(c).copied().unwrap_or(0.0);
         for c in 0..m {
             for j in 1..=k_max {
-                let mut best = g[c][j];
+                let mut here = best[c * w + j];
                 if c >= lo && c < hi {
-                    let before = if c + 1 > gap {
-                        g[c + 1 - gap][j - 1].0
-                    } else if j == 1 {
-                        0.0
+                    let (mut score, mut from) = if j == 1 {
+                        (0.0, NONE)
                     } else {
-                        f64::NEG_INFINITY
+                        best[(c + 1).saturating_sub(reach) * w + j - 1]
                     };
-                    let take = before + ratios[c];
-                    if take > best.0 {
-                        best = (take, c);
+                    if j > 1 && c >= gap {
+                        for p in (c + 1).saturating_sub(reach)..=c - gap {
+                            let x = last[p * w + j - 1].0 - penalty(p).min(penalty(c));
+                            if x > score {
+                                (score, from) = (x, p);
+                            }
+                        }
+                    }
+                    let take = score + ratios[c];
+                    last[c * w + j] = (take, from);
+                    if take > here.0 {
+                        here = (take, c);
                     }
                 }
-                g[c + 1][j] = best;
+                best[(c + 1) * w + j] = here;
             }
         }
         (0..=k_max)
             .map(|k| {
-                if !g[m][k].0.is_finite() {
+                let (score, mut cell) = best[m * w + k];
+                if !score.is_finite() {
                     return None;
                 }
                 let mut out = Vec::with_capacity(k);
-                let (mut c, mut j) = (m, k);
-                while j > 0 {
-                    let cell = g[c][j].1;
-                    if cell == usize::MAX {
+                for j in (1..=k).rev() {
+                    if cell == NONE {
                         return None;
                     }
                     out.push(cell);
-                    c = (cell + 1).saturating_sub(gap);
-                    j -= 1;
+                    cell = last[cell * w + j].1;
                 }
                 out.reverse();
                 Some(out)
             })
             .collect()
+    }
+
+    /// Cells within which a corner can be spill-over from a joint nearby.
+    fn reach_cells(&self) -> usize {
+        (self.cfg.spill_reach * self.cfg.min_joint_spacing_m / self.cfg.bin_m).round() as usize + 1
     }
 
     /// Cells two joints (or a joint and the base or tip) must keep between them.
@@ -499,14 +568,17 @@ impl Estimator for GeometricEstimator {
 
     fn estimate(&self) -> Estimate {
         let k = (self.max_links - self.min_links + 1) as usize;
-        let mut ratios = self.cell_log_ratios();
+        let (mut ratios, mut excess) = self.cell_log_ratios();
         // Cells past where most frames end come from a few frames whose walk ran long
         // (a bridge across an occlusion): they hold no joint.
         if let Some(end) = nearest_rank(&self.arc_ends, 0.9) {
             ratios.truncate(self.cell_of(end) + 1);
+            excess.truncate(self.cell_of(end) + 1);
         }
+        // Two joints within the spill reach: the corners of one of them may be the other's
+        // spill-over, so the pair is credited only what spill-over cannot explain.
         let k_max = self.max_links as usize - 1;
-        let evidence = self.placement_evidence(&ratios, k_max);
+        let evidence = self.placement_evidence(&ratios, &excess, k_max);
         let seen = self.cells.visible.iter().any(|&v| v > 0);
         let log_likelihood = (0..k)
             .map(|i| {
@@ -518,7 +590,7 @@ impl Estimator for GeometricEstimator {
                 }
             })
             .collect();
-        let placements = self.best_placements(&ratios, k_max);
+        let placements = self.best_placements(&ratios, &excess, k_max);
         // One tip for every hypothesis.
         let tip_arc = median(&self.tip_arcs).unwrap_or(self.arc_max);
         let hypotheses = (0..k as u32)
@@ -1333,13 +1405,11 @@ mod tests {
         r[30] = 10.0;
         r[32] = 9.0;
         r[70] = 8.0;
-        assert_eq!(est.best_placements(&r, 2)[2], Some(vec![30, 70]));
-        let ev = est.placement_evidence(&r, 3);
+        assert_eq!(est.best_placements(&r, &[], 2)[2], Some(vec![30, 70]));
+        let ev = est.placement_evidence(&r, &[], 3);
         assert!(ev[2] > ev[1] && ev[2] > ev[3], "{ev:?}");
     }
 
-    /// Surface points of a bent arm whose tip comes down to touch the support plane
-    /// (z = 0), away from the base at the origin; returns the points and the tip.
     /// Surface points of a tube of radius `r` along the polyline `corners` (z ≥ 0 only).
     fn tube(corners: &[V], r: f64) -> Vec<P> {
         let mut pts = Vec::new();
@@ -1362,6 +1432,8 @@ mod tests {
         pts
     }
 
+    /// Surface points of a bent arm whose tip comes down to touch the support plane
+    /// (z = 0), away from the base at the origin; returns the points and the tip.
     fn arm_touching_the_plane() -> (Vec<P>, V) {
         let corners = [
             V::zeros(),
@@ -1660,15 +1732,47 @@ mod tests {
     }
 
     #[test]
+    fn a_broad_cluster_of_corners_is_one_joint_and_two_strong_ones_are_two() {
+        // Joints sit at least 8 cm apart (cells of 1 cm); the spill reach is 13 cells.
+        let joints = |spill: [f64; 2], corners: &[(usize, u32)]| {
+            let mut cfg = GeometricConfig::default();
+            cfg.spill_corner_prior = spill;
+            let mut g = GeometricEstimator::new(cfg, [2, 6]);
+            g.grow_cells(150);
+            g.cells.visible.fill(100);
+            for &(c, n) in corners {
+                g.cells.corners[c] = n;
+            }
+            let (ratios, excess) = g.cell_log_ratios();
+            let ev = g.placement_evidence(&ratios, &excess, 3);
+            (0..=3).max_by(|&a, &b| ev[a].total_cmp(&ev[b])).unwrap_or(0)
+        };
+        // A fold's corners, scattered over 12 cm: each cell counts those within 2.5 cm, a
+        // quarter to a third of the frames.
+        let broad: Vec<(usize, u32)> = (40..52).map(|c| (c, 25 + (c % 3) as u32 * 5)).collect();
+        // A short link: two joints 10 cm apart, each showing a corner in most frames.
+        let short = [(40, 80), (41, 30), (50, 75), (51, 25)];
+        let spill = GeometricConfig::default().spill_corner_prior;
+        assert_eq!(joints(spill, &broad), 1);
+        assert_eq!(joints(spill, &short), 2);
+        // Spill-over no likelier than a stray corner (the false-corner prior): the broad
+        // cluster reads as two joints, which is what the pair term is for.
+        let off = GeometricConfig::default().false_corner_prior;
+        assert_eq!(joints(off, &broad), 2);
+        assert_eq!(joints(off, &short), 2);
+    }
+
+    #[test]
     fn onsets_that_recur_support_a_joint_and_their_absence_costs_little() {
         let mut g = GeometricEstimator::new(GeometricConfig::default(), [2, 6]);
         g.grow_cells(100);
         g.cells.visible.fill(50);
-        let shape_only = g.cell_log_ratios();
+        let shape_only = g.cell_log_ratios().0;
         g.onset_frames = 40;
         g.cells.onsets[50] = 20;
         let r: Vec<f64> = g
             .cell_log_ratios()
+            .0
             .iter()
             .zip(&shape_only)
             .map(|(a, b)| a - b)
