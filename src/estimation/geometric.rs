@@ -1735,8 +1735,10 @@ mod tests {
     fn a_broad_cluster_of_corners_is_one_joint_and_two_strong_ones_are_two() {
         // Joints sit at least 8 cm apart (cells of 1 cm); the spill reach is 13 cells.
         let joints = |spill: [f64; 2], corners: &[(usize, u32)]| {
-            let mut cfg = GeometricConfig::default();
-            cfg.spill_corner_prior = spill;
+            let cfg = GeometricConfig {
+                spill_corner_prior: spill,
+                ..GeometricConfig::default()
+            };
             let mut g = GeometricEstimator::new(cfg, [2, 6]);
             g.grow_cells(150);
             g.cells.visible.fill(100);
