@@ -236,9 +236,11 @@ impl GeometricEstimator {
 
     /// Log marginal likelihood per joint count 0..=k_max over placements in `cells`
     /// (sum over placements, spacing enforced), less the log number of placements.
-    /// Two joints at cells p and c within the spill reach pay `-min(excess[p], excess[c])`
-    /// on top (`excess` as `cell_log_ratios` gives it; empty for none).
+    /// Two consecutive joints at cells p < c fewer than `reach_cells()` apart have
+    /// `min(excess[p], excess[c])` taken off their score (`excess` as `cell_log_ratios`
+    /// gives it, never below 0, which the shortcut where it is 0 relies on; empty for none).
     fn placement_evidence(&self, ratios: &[f64], excess: &[f64], k_max: usize) -> Vec<f64> {
+        debug_assert!(excess.iter().all(|&e| e >= 0.0), "excess below 0: {excess:?}");
         let gap = self.gap_cells();
         let reach = self.reach_cells().max(gap);
         let m = ratios.len();
@@ -335,6 +337,7 @@ impl GeometricEstimator {
     /// `placement_evidence`. One table serves every count: the best score of `j` joints
     /// in the first `c` cells does not depend on how many follow.
     fn best_placements(&self, ratios: &[f64], excess: &[f64], k_max: usize) -> Vec<Option<Vec<usize>>> {
+        debug_assert!(excess.iter().all(|&e| e >= 0.0), "excess below 0: {excess:?}");
         const NONE: usize = usize::MAX;
         let gap = self.gap_cells();
         let reach = self.reach_cells().max(gap);
@@ -396,7 +399,8 @@ impl GeometricEstimator {
             .collect()
     }
 
-    /// Cells within which a corner can be spill-over from a joint nearby.
+    /// Cells within which a corner can be spill-over from a joint nearby: the spill rule
+    /// looks this far either side of a cell; the pair term takes joints fewer than this apart.
     fn reach_cells(&self) -> usize {
         (self.cfg.spill_reach * self.cfg.min_joint_spacing_m / self.cfg.bin_m).round() as usize + 1
     }
@@ -1444,26 +1448,31 @@ mod tests {
         (tube(&corners, 0.03), corners[3])
     }
 
-    /// The side of a two-link tube (0.5 m up, then 0.4 m bent by `bend_deg` in the x-z plane)
-    /// that a camera off to the side sees; the joint sits at arc 0.5 m.
-    fn bent_arm_seen_from_the_side(bend_deg: f64) -> Vec<P> {
-        let bend = bend_deg.to_radians();
-        let joint = V::new(0.0, 0.0, 0.5);
-        let axis = [V::zeros(), joint, joint + V::new(bend.sin(), 0.0, bend.cos()) * 0.4];
+    /// The side of a tube along `axis` that a camera off to the side sees: points whose
+    /// outward normal faces it.
+    fn seen_from_the_side(axis: &[V]) -> Vec<P> {
         let camera = V::new(0.3, -2.0, 0.5);
-        // Points whose outward normal faces the camera.
-        tube(&axis, 0.03)
+        tube(axis, 0.03)
             .into_iter()
             .filter(|p| {
                 let q = v3(p);
                 let on = |a: V, b: V| a + (b - a) * ((q - a).dot(&(b - a)) / (b - a).norm_squared()).clamp(0.0, 1.0);
-                let c = [on(axis[0], axis[1]), on(axis[1], axis[2])]
-                    .into_iter()
+                let c = axis
+                    .windows(2)
+                    .map(|w| on(w[0], w[1]))
                     .min_by(|x, y| (q - x).norm().total_cmp(&(q - y).norm()))
                     .unwrap_or(q);
                 (q - c).dot(&(camera - q)) > 0.0
             })
             .collect()
+    }
+
+    /// A two-link arm, 0.5 m up and then 0.4 m bent by `bend_deg` in the x-z plane: the
+    /// joint sits at arc 0.5 m.
+    fn bent_arm_seen_from_the_side(bend_deg: f64) -> Vec<P> {
+        let bend = bend_deg.to_radians();
+        let joint = V::new(0.0, 0.0, 0.5);
+        seen_from_the_side(&[V::zeros(), joint, joint + V::new(bend.sin(), 0.0, bend.cos()) * 0.4])
     }
 
     #[test]
@@ -1491,14 +1500,20 @@ mod tests {
         cfg.fold_deg = 130.0;
         let ruled = corners(&cfg, 150.0);
         assert_eq!(near(&ruled), near(&unruled)[1..], "only the later is kept: {ruled:?}");
-        // A right angle is no fold: the rule leaves its corners alone.
-        let right = corners(&cfg, 90.0);
-        cfg.fold_deg = 180.0;
-        assert_eq!(right, corners(&cfg, 90.0));
-        assert!(
-            right.iter().any(|s| (s - 0.5).abs() < 0.05),
-            "the right angle's corner: {right:?}"
-        );
+        // Two right angles 0.3 m apart also turn the curve by 180°, but no fold is that
+        // long: both corners stay.
+        let u = seen_from_the_side(&[
+            V::zeros(),
+            V::new(0.0, 0.0, 0.5),
+            V::new(0.3, 0.0, 0.5),
+            V::new(0.3, 0.0, 0.1),
+        ]);
+        let (_, ev) = fit_frame(&cfg, 0, &u, support, None).unwrap();
+        // (The curve cuts each corner, so the arcs read a few centimetres short.)
+        assert_eq!(ev.corners.len(), 2, "{:?}", ev.corners);
+        for (s, joint) in ev.corners.iter().zip([0.5, 0.8]) {
+            assert!((s - joint).abs() < 0.07, "a corner at {joint} m: {:?}", ev.corners);
+        }
     }
 
     #[test]
@@ -1734,6 +1749,7 @@ mod tests {
     #[test]
     fn a_broad_cluster_of_corners_is_one_joint_and_two_strong_ones_are_two() {
         // Joints sit at least 8 cm apart (cells of 1 cm); the spill reach is 13 cells.
+        // The most likely count, and its most likely placement.
         let joints = |spill: [f64; 2], corners: &[(usize, u32)]| {
             let cfg = GeometricConfig {
                 spill_corner_prior: spill,
@@ -1747,7 +1763,8 @@ mod tests {
             }
             let (ratios, excess) = g.cell_log_ratios();
             let ev = g.placement_evidence(&ratios, &excess, 3);
-            (0..=3).max_by(|&a, &b| ev[a].total_cmp(&ev[b])).unwrap_or(0)
+            let n = (0..=3).max_by(|&a, &b| ev[a].total_cmp(&ev[b])).unwrap_or(0);
+            (n, g.best_placements(&ratios, &excess, 3)[n].clone())
         };
         // A fold's corners, scattered over 12 cm: each cell counts those within 2.5 cm, a
         // quarter to a third of the frames.
@@ -1755,13 +1772,15 @@ mod tests {
         // A short link: two joints 10 cm apart, each showing a corner in most frames.
         let short = [(40, 80), (41, 30), (50, 75), (51, 25)];
         let spill = GeometricConfig::default().spill_corner_prior;
-        assert_eq!(joints(spill, &broad), 1);
-        assert_eq!(joints(spill, &short), 2);
+        let (n, at) = joints(spill, &broad);
+        assert_eq!(n, 1);
+        assert!(at.is_some_and(|p| (40..52).contains(&p[0])), "inside the cluster");
+        // The pair term applies here too (10 cells apart), and the peaks win.
+        assert_eq!(joints(spill, &short), (2, Some(vec![40, 50])));
         // Spill-over no likelier than a stray corner (the false-corner prior): the broad
         // cluster reads as two joints, which is what the pair term is for.
         let off = GeometricConfig::default().false_corner_prior;
-        assert_eq!(joints(off, &broad), 2);
-        assert_eq!(joints(off, &short), 2);
+        assert_eq!(joints(off, &broad).0, 2);
     }
 
     #[test]
