@@ -303,7 +303,6 @@ impl GeometricEstimator {
             f.split_off(m * w)
         }
         let shape = (lo, hi, gap, reach);
-        let penalty = |c: usize| excess.get(c).copied().unwrap_or(0.0);
         let evidence = run(
             m,
             k_max,
@@ -311,8 +310,8 @@ impl GeometricEstimator {
             (f64::NEG_INFINITY, 0.0),
             log_add,
             |x, c| x + ratios[c],
-            |x, p, c| x - penalty(p).min(penalty(c)),
-            |c| penalty(c) == 0.0,
+            |x, p, c| x - pair_penalty(excess, p, c),
+            |c| excess.get(c).is_none_or(|&e| e == 0.0),
         );
         // The number of placements is a whole number, exact in f64 for these sizes (at most
         // C(m, 5) for m in the hundreds, far below 2⁵³).
@@ -352,7 +351,6 @@ impl GeometricEstimator {
         for row in best.chunks_exact_mut(w) {
             row[0] = (0.0, NONE);
         }
-        let penalty = |c: usize| excess.get(c).copied().unwrap_or(0.0);
         for c in 0..m {
             for j in 1..=k_max {
                 let mut here = best[c * w + j];
@@ -364,7 +362,7 @@ impl GeometricEstimator {
                     };
                     if j > 1 && c >= gap {
                         for p in (c + 1).saturating_sub(reach)..=c - gap {
-                            let x = last[p * w + j - 1].0 - penalty(p).min(penalty(c));
+                            let x = last[p * w + j - 1].0 - pair_penalty(excess, p, c);
                             if x > score {
                                 (score, from) = (x, p);
                             }
@@ -691,6 +689,8 @@ fn fit_frame(
         return None;
     }
     let c_at = |i: usize| centres[valid[i]].unwrap_or_default();
+    // Direction of the centre curve from point a to point b (indices into `valid`).
+    let chord_between = |a: usize, b: usize| chord(&(a..=b).map(c_at).collect::<Vec<V>>());
     let min_bend = cfg.min_corner_deg.to_radians();
     let min_len = ((cfg.window_m / bin).round() as usize).max(2);
     let spacing = ((cfg.min_joint_spacing_m / bin).round() as usize).max(1);
@@ -728,9 +728,10 @@ fn fit_frame(
     loop {
         let mut weakest: Option<(f64, usize)> = None;
         for w in 1..breaks.len().saturating_sub(1) {
-            let before: Vec<V> = (breaks[w - 1]..=breaks[w]).map(c_at).collect();
-            let after: Vec<V> = (breaks[w]..=breaks[w + 1]).map(c_at).collect();
-            let angle = match (chord(&before), chord(&after)) {
+            let angle = match (
+                chord_between(breaks[w - 1], breaks[w]),
+                chord_between(breaks[w], breaks[w + 1]),
+            ) {
                 (Some(a), Some(b)) => a.angle(&b),
                 _ => 0.0,
             };
@@ -780,8 +781,8 @@ fn fit_frame(
             w + 2 < breaks.len()
                 && corners[i + 1] - corners[i] <= fold.1
                 && match (
-                    chord(&(breaks[w - 1]..=breaks[w]).map(c_at).collect::<Vec<_>>()),
-                    chord(&(breaks[w + 1]..=breaks[w + 2]).map(c_at).collect::<Vec<_>>()),
+                    chord_between(breaks[w - 1], breaks[w]),
+                    chord_between(breaks[w + 1], breaks[w + 2]),
                 ) {
                     (Some(a), Some(b)) => a.angle(&b) > fold.0,
                     _ => false,
@@ -1314,6 +1315,13 @@ fn motion_onset(cfg: &GeometricConfig, old: &[(f64, V)], new: &[(f64, V)]) -> Op
     }
     best.filter(|b| b.2 < STILL_FLOOR * lo && (a == 0 || b.1 > w[0].0))
         .map(|(_, s0, _)| s0)
+}
+
+/// What two consecutive joints at cells `p` and `c` within the reach pay (see
+/// `placement_evidence`): 0 where `excess` is empty.
+fn pair_penalty(excess: &[f64], p: usize, c: usize) -> f64 {
+    let at = |i: usize| excess.get(i).copied().unwrap_or(0.0);
+    at(p).min(at(c))
 }
 
 /// Squared distance from `p` to the segment `a`–`b`.
