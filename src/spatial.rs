@@ -87,10 +87,10 @@ impl KnnGraph {
 /// first; a point that is not finite, or lies more than about 2²⁰ radii from the origin,
 /// gets none. A voxel grid of cell `radius_m` answers it exactly: every neighbour lies in the
 /// 27 cells around a point's own. Points are sorted by cell, so a column of three cells
-/// stacked in z is one contiguous run, found by binary search, and a cell's points are
-/// scanned from contiguous memory. Each pair is measured once, from the earlier of its two
-/// cells, and offered to both points' rows of the `k` best so far (no candidate list is
-/// collected and selected from afterwards).
+/// stacked in z is one contiguous run, and a cell's candidates (its own points and the later
+/// cells' runs) are gathered into one block that each of its points scans in one loop. Each
+/// pair is measured once, from the earlier of its two cells, and offered to both points'
+/// rows of the `k` best so far (no candidate list is collected and selected from afterwards).
 pub fn radius_knn(points: &[[f32; 3]], k: usize, radius_m: f64) -> KnnGraph {
     let cell = radius_m as f32;
     let key = |p: &[f32; 3]| -> [i32; 3] { [0, 1, 2].map(|a| (p[a] / cell).floor() as i32) };
@@ -125,39 +125,59 @@ pub fn radius_knn(points: &[[f32; 3]], k: usize, radius_m: f64) -> KnnGraph {
     // Every pair within the radius, found once: each cell against itself and the 13 of its
     // 26 neighbours that come after it in key order (distances are symmetric, bit for bit).
     let (mut runs, mut near): (Vec<(usize, usize)>, Vec<f32>) = (Vec::new(), Vec::new());
+    // Columns (x + 1, y + dy) and (x, y + 1) whole, and the cell above in its own column.
+    let columns = [(1, -1, -1), (1, 0, -1), (1, 1, -1), (0, 1, -1), (0, 0, 1)];
+    // Where each column's run starts and ends among the cells. Cells are visited in key
+    // order and a column's bounds are the cell's key plus a fixed offset, so both only move
+    // forward: a cursor walks them, a few steps a cell, where a binary search would take
+    // a dozen unpredictable ones.
+    let mut bounds = [(0usize, 0usize); 5];
+    let mut block: Vec<usize> = Vec::new();
+    let mut block_xyz: [Vec<f32>; 3] = Default::default();
     if k > 0 {
         for (c, &own) in cells.iter().enumerate() {
             let [x, y, z] = unpack(own);
             runs.clear();
-            // Columns (x + 1, y + dy) and (x, y + 1) whole, and the cell above in its own column.
-            let columns = [(1, -1, -1), (1, 0, -1), (1, 1, -1), (0, 1, -1), (0, 0, 1)];
-            for (dx, dy, dz) in columns {
+            for ((dx, dy, dz), (lo, hi)) in columns.into_iter().zip(bounds.iter_mut()) {
                 let (first, last) = (pack([x + dx, y + dy, z + dz]), pack([x + dx, y + dy, z + 1]));
-                let lo = cells.partition_point(|&q| q < first);
-                let hi = cells.partition_point(|&q| q <= last);
-                if lo < hi {
-                    runs.push((starts[lo], starts[hi]));
+                while *lo < cells.len() && cells[*lo] < first {
+                    *lo += 1;
+                }
+                while *hi < cells.len() && cells[*hi] <= last {
+                    *hi += 1;
+                }
+                if *lo < *hi {
+                    runs.push((starts[*lo], starts[*hi]));
                 }
             }
-            let end = starts[c + 1];
-            for m in starts[c]..end {
+            // The cell's own points, then the later cells' runs, gathered into one block.
+            let (start, end) = (starts[c], starts[c + 1]);
+            block.clear();
+            for (a, b) in std::iter::once((start, end)).chain(runs.iter().copied()) {
+                block.extend(a..b);
+            }
+            for (axis, out) in [&xs, &ys, &zs].into_iter().zip(block_xyz.iter_mut()) {
+                out.clear();
+                out.extend(block.iter().map(|&j| axis[j]));
+            }
+            for m in start..end {
                 let (px, py, pz) = (xs[m], ys[m], zs[m]);
-                // The rest of its own cell, then the later cells.
-                for (a, b) in std::iter::once((m + 1, end)).chain(runs.iter().copied()) {
-                    // Distances first, in a loop that vectorises.
-                    near.clear();
-                    near.extend(
-                        xs[a..b]
-                            .iter()
-                            .zip(&ys[a..b])
-                            .zip(&zs[a..b])
-                            .map(|((x, y), z)| sum_sq(px - x, py - y, pz - z)),
-                    );
-                    for (n, &d2) in near.iter().enumerate() {
-                        if d2 <= r2 {
-                            offer(&mut best[m * k..(m + 1) * k], rank(d2, keyed[a + n].1));
-                            offer(&mut best[(a + n) * k..(a + n + 1) * k], rank(d2, keyed[m].1));
-                        }
+                // The rest of its own cell, then the later cells: distances first, in a
+                // loop that vectorises.
+                let from = m - start + 1;
+                let [bx, by, bz] = &block_xyz;
+                near.clear();
+                near.extend(
+                    bx[from..]
+                        .iter()
+                        .zip(&by[from..])
+                        .zip(&bz[from..])
+                        .map(|((x, y), z)| sum_sq(px - x, py - y, pz - z)),
+                );
+                for (&d2, &j) in near.iter().zip(&block[from..]) {
+                    if d2 <= r2 {
+                        offer(&mut best[m * k..(m + 1) * k], rank(d2, keyed[j].1));
+                        offer(&mut best[j * k..(j + 1) * k], rank(d2, keyed[m].1));
                     }
                 }
             }

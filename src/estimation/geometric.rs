@@ -1039,14 +1039,45 @@ fn geodesic_from_base(
     if joined.iter().all(|&j| j) {
         return Some((dist, contacts));
     }
-    let trees: Vec<Option<ImmutableKdTree<f32, 3>>> = members
+    // A component's kd-tree, built the first time a search needs it.
+    let trees: Vec<std::cell::OnceCell<Option<ImmutableKdTree<f32, 3>>>> =
+        (0..count).map(|_| std::cell::OnceCell::new()).collect();
+    let tree = |c: usize| {
+        trees[c]
+            .get_or_init(|| {
+                let m = &members[c];
+                (m.len() > BRUTE_FORCE_POINTS)
+                    .then(|| {
+                        ImmutableKdTree::new_from_slice(&m.iter().map(|&i| pts[i as usize]).collect::<Vec<P>>()).ok()
+                    })
+                    .flatten()
+            })
+            .as_ref()
+    };
+    // Each component's bounding box: no pair between two components is nearer than their
+    // boxes' gap.
+    let boxes: Vec<[[f32; 3]; 2]> = members
         .iter()
         .map(|m| {
-            (m.len() > BRUTE_FORCE_POINTS)
-                .then(|| ImmutableKdTree::new_from_slice(&m.iter().map(|&i| pts[i as usize]).collect::<Vec<P>>()).ok())
-                .flatten()
+            m.iter()
+                .fold([[f32::INFINITY; 3], [f32::NEG_INFINITY; 3]], |[lo, hi], &i| {
+                    let p = pts[i as usize];
+                    [[0, 1, 2].map(|a| lo[a].min(p[a])), [0, 1, 2].map(|a| hi[a].max(p[a]))]
+                })
         })
         .collect();
+    let box_gap = |a: usize, b: usize| -> f64 {
+        let ([alo, ahi], [blo, bhi]) = (boxes[a], boxes[b]);
+        (0..3)
+            .map(|k| {
+                (blo[k] as f64 - ahi[k] as f64)
+                    .max(alo[k] as f64 - bhi[k] as f64)
+                    .max(0.0)
+                    .powi(2)
+            })
+            .sum::<f64>()
+            .sqrt()
+    };
     // Closest pair (distance, point in a, point in b) between two components.
     let closest = |a: usize, b: usize| -> Option<(f64, u32, u32)> {
         let (small, large, flipped) = if members[a].len() <= members[b].len() {
@@ -1055,9 +1086,22 @@ fn geodesic_from_base(
             (b, a, true)
         };
         let mut best: Option<(f64, u32, u32)> = None;
+        let [lo, hi] = boxes[large];
         for &i in &members[small] {
             let p = &pts[i as usize];
-            let (d2, j) = match &trees[large] {
+            // No point of `large` is nearer than its box (margin for the f32 distance).
+            let to_box: f64 = (0..3)
+                .map(|k| {
+                    (lo[k] as f64 - p[k] as f64)
+                        .max(p[k] as f64 - hi[k] as f64)
+                        .max(0.0)
+                        .powi(2)
+                })
+                .sum();
+            if best.is_some_and(|b| to_box > b.0 * (1.0 + 1e-5) + 1e-12) {
+                continue;
+            }
+            let (d2, j) = match tree(large) {
                 Some(t) => {
                     let n = t.query(p).nearest_one::<SquaredEuclidean<f32>>().execute();
                     (n.distance, members[large][n.item as usize])
@@ -1077,8 +1121,12 @@ fn geodesic_from_base(
     let mut bridge: Vec<Option<(f64, u32, u32)>> = vec![None; count];
     let offer = |bridge: &mut Vec<Option<(f64, u32, u32)>>, joined: &[bool], from: usize| {
         for c in 0..count {
-            if !joined[c]
-                && let Some(b) = closest(from, c)
+            // A bridge no nearer than the one held would not replace it (the margin covers
+            // the f32 rounding of the pair's distance).
+            if joined[c] || bridge[c].is_some_and(|x| box_gap(from, c) > x.0 + 1e-6) {
+                continue;
+            }
+            if let Some(b) = closest(from, c)
                 && bridge[c].is_none_or(|x| b.0 < x.0)
             {
                 bridge[c] = Some(b);
