@@ -114,6 +114,44 @@ pub struct GeometricEstimator {
     recent: std::collections::VecDeque<Vec<(f64, V)>>,
     /// Frames in which a motion onset was found.
     onset_frames: u32,
+    /// The cells' Beta-Binomial evidence under each prior.
+    evidence: Priors,
+}
+
+/// The Beta-Binomial evidence of a cell's counts under each configured prior.
+#[derive(Debug, Clone)]
+struct Priors {
+    joint: BetaEvidence,
+    none: BetaEvidence,
+    spill: BetaEvidence,
+    moving: BetaEvidence,
+    still: BetaEvidence,
+}
+
+impl Priors {
+    fn new(cfg: &GeometricConfig) -> Self {
+        let w = cfg.evidence_weight;
+        Self {
+            joint: BetaEvidence::new(cfg.joint_corner_prior, w),
+            none: BetaEvidence::new(cfg.false_corner_prior, w),
+            spill: BetaEvidence::new(cfg.spill_corner_prior, w),
+            moving: BetaEvidence::new(cfg.joint_onset_prior, w),
+            still: BetaEvidence::new(cfg.false_onset_prior, w),
+        }
+    }
+
+    /// Tables for counts up to `n`.
+    fn reserve(&mut self, n: u32) {
+        for e in [
+            &mut self.joint,
+            &mut self.none,
+            &mut self.spill,
+            &mut self.moving,
+            &mut self.still,
+        ] {
+            e.reserve(n);
+        }
+    }
 }
 
 /// A place where the arm meets the support plane, accumulated over frames.
@@ -127,7 +165,6 @@ impl GeometricEstimator {
     /// An estimator choosing among `link_counts[0]..=link_counts[1]` links.
     pub fn new(cfg: GeometricConfig, link_counts: [usize; 2]) -> Self {
         Self {
-            cfg,
             min_links: link_counts[0].max(1) as u32,
             max_links: link_counts[1].max(link_counts[0]).max(1) as u32,
             frames: 0,
@@ -139,6 +176,8 @@ impl GeometricEstimator {
             contacts: Vec::new(),
             recent: std::collections::VecDeque::new(),
             onset_frames: 0,
+            evidence: Priors::new(&cfg),
+            cfg,
         }
     }
 
@@ -186,7 +225,6 @@ impl GeometricEstimator {
     /// Also per cell: how much better its corners are explained as another joint's
     /// spill-over (`spill_corner_prior`) than as no joint at all, never below 0.
     fn cell_log_ratios(&self) -> (Vec<f64>, Vec<f64>) {
-        let w = self.cfg.evidence_weight;
         let rate: Vec<f64> = self
             .cells
             .visible
@@ -195,14 +233,10 @@ impl GeometricEstimator {
             .map(|(&v, &c)| if v > 0 { c as f64 / v as f64 } else { 0.0 })
             .collect();
         let reach = self.reach_cells();
-        let ([pa, pb], [fa, fb]) = (self.cfg.joint_corner_prior, self.cfg.false_corner_prior);
-        let (joint_norm, none_norm) = (ln_beta(pa, pb), ln_beta(fa, fb));
-        let ([ma, mb], [na, nb]) = (self.cfg.joint_onset_prior, self.cfg.false_onset_prior);
-        let (moving_norm, still_norm) = (ln_beta(ma, mb), ln_beta(na, nb));
         let moved = self.cfg.joint_moved_prior;
-        let m = self.onset_frames as f64 * w;
-        let [sa, sb] = self.cfg.spill_corner_prior;
-        let spill_norm = ln_beta(sa, sb);
+        let (ln_moved, ln_still) = (moved.ln(), (1.0 - moved).ln());
+        let m = self.onset_frames;
+        let e = &self.evidence;
         let mut excess = Vec::with_capacity(rate.len());
         let ratios = self
             .cells
@@ -215,19 +249,19 @@ impl GeometricEstimator {
                 let hi = (i + reach).min(rate.len() - 1);
                 let peak = rate[lo..=hi].iter().copied().fold(0.0, f64::max);
                 let spill = rate[i] < self.cfg.spill_ratio * peak;
-                let (v, c) = (v as f64 * w, (c.min(v)) as f64 * w);
+                let c = c.min(v);
                 // Beta(a, b) over the joint's corner rate, against the false-corner rate.
-                let joint = ln_beta(c + pa, v - c + pb) - joint_norm;
-                let none = ln_beta(c + fa, v - c + fb) - none_norm;
-                excess.push((ln_beta(c + sa, v - c + sb) - spill_norm - none).max(0.0));
+                let joint = e.joint.at(c, v);
+                let none = e.none.at(c, v);
+                excess.push((e.spill.at(c, v) - none).max(0.0));
                 let corner = if spill { (joint - none).min(0.0) } else { joint - none };
                 // Motion onsets: a joint that moved starts motion in a share of the frames
                 // with an onset; one that never moved looks like no joint. So "a joint here"
                 // is a mixture, and a cell without onsets costs a joint little.
-                let o = self.cells.onsets[i] as f64 * w;
-                let moving = ln_beta(o + ma, m - o + mb) - moving_norm;
-                let still = ln_beta(o + na, m - o + nb) - still_norm;
-                let motion = log_add(moved.ln() + moving, (1.0 - moved).ln() + still) - still;
+                let o = self.cells.onsets[i];
+                let moving = e.moving.at(o, m);
+                let still = e.still.at(o, m);
+                let motion = log_add(ln_moved + moving, ln_still + still) - still;
                 corner + motion
             })
             .collect();
@@ -493,6 +527,8 @@ impl GeometricEstimator {
 
     fn fold(&mut self, fit: Option<(FrameFit, FrameEvidence)>) {
         self.frames += 1;
+        // No cell is seen, nor an onset found, in more frames than there are.
+        self.evidence.reserve(self.frames);
         let Some((fit, ev)) = fit else { return };
         self.note_contacts(&ev.contacts);
         let cells = self.cell_of(ev.arc_max) + 1;
@@ -1403,8 +1439,9 @@ fn nearest_rank(xs: &[f64], q: f64) -> Option<f64> {
         return None;
     }
     let mut v = xs.to_vec();
-    v.sort_by(f64::total_cmp);
-    Some(v[((v.len() - 1) as f64 * q).round() as usize])
+    let rank = ((v.len() - 1) as f64 * q).round() as usize;
+    // Selection, not a sort: it runs every frame over the whole history.
+    Some(*v.select_nth_unstable_by(rank, f64::total_cmp).1)
 }
 
 fn log_add(a: f64, b: f64) -> f64 {
@@ -1421,6 +1458,62 @@ fn log_add(a: f64, b: f64) -> f64 {
 /// ln B(a, b) for a, b ≥ 1 (Stirling series on ln Γ; error below 1e-8 there).
 fn ln_beta(a: f64, b: f64) -> f64 {
     ln_gamma(a) + ln_gamma(b) - ln_gamma(a + b)
+}
+
+/// ln B(k·w + a, (n − k)·w + b) − ln B(a, b): the Beta(a, b)-Binomial evidence of `k`
+/// hits in `n` trials of weight `w`, less the binomial coefficient (which every prior
+/// shares). lnΓ is tabulated by count, since a cell's counts grow a frame at a time and
+/// are re-scored every frame.
+#[derive(Debug, Clone)]
+struct BetaEvidence {
+    prior: [f64; 2],
+    weight: f64,
+    norm: f64,
+    /// lnΓ(i·w + a), lnΓ(i·w + b) and lnΓ(i·w + a + b) for counts i in the table.
+    tables: [Vec<f64>; 3],
+}
+
+/// Counts beyond this are scored without the table, so a long-running estimator's tables
+/// stay small.
+const EVIDENCE_TABLE_MAX: usize = 1 << 14;
+
+impl BetaEvidence {
+    fn new(prior: [f64; 2], weight: f64) -> Self {
+        Self {
+            prior,
+            weight,
+            norm: ln_beta(prior[0], prior[1]),
+            tables: Default::default(),
+        }
+    }
+
+    fn offsets(&self) -> [f64; 3] {
+        let [a, b] = self.prior;
+        [a, b, a + b]
+    }
+
+    fn reserve(&mut self, n: u32) {
+        let want = (n as usize + 1).min(EVIDENCE_TABLE_MAX);
+        let (w, offsets) = (self.weight, self.offsets());
+        for (t, o) in self.tables.iter_mut().zip(offsets) {
+            for i in t.len()..want {
+                t.push(ln_gamma(i as f64 * w + o));
+            }
+        }
+    }
+
+    /// The evidence of `k ≤ n` hits in `n` trials.
+    fn at(&self, k: u32, n: u32) -> f64 {
+        debug_assert!(k <= n, "{k} hits in {n} trials");
+        let (w, offsets) = (self.weight, self.offsets());
+        let g = |t: usize, i: u32| {
+            self.tables[t]
+                .get(i as usize)
+                .copied()
+                .unwrap_or_else(|| ln_gamma(i as f64 * w + offsets[t]))
+        };
+        g(0, k) + g(1, n - k) - g(2, n) - self.norm
+    }
 }
 
 fn ln_gamma(x: f64) -> f64 {
@@ -1442,6 +1535,22 @@ fn ln_gamma(x: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn tabulated_evidence_matches_the_beta_function() {
+        for (prior, w) in [([3.0, 1.0], 1.0), ([1.5, 3.0], 1.0), ([1.0, 60.0], 0.5)] {
+            let mut e = BetaEvidence::new(prior, w);
+            // Counts inside the table, and past it (scored directly).
+            e.reserve(40);
+            for (k, n) in [(0, 0), (0, 7), (7, 7), (12, 40), (30, 90), (90, 90)] {
+                let (kw, nw) = (k as f64 * w, n as f64 * w);
+                let direct = ln_beta(kw + prior[0], nw - kw + prior[1]) - ln_beta(prior[0], prior[1]);
+                assert!((e.at(k, n) - direct).abs() < 1e-9, "{prior:?} w {w}: {k} of {n}");
+            }
+        }
+        // With no trials, every prior gives the same (zero) evidence.
+        assert_eq!(BetaEvidence::new([2.0, 5.0], 1.0).at(0, 0), 0.0);
+    }
 
     #[test]
     fn ln_gamma_matches_factorials() {
