@@ -963,7 +963,7 @@ fn geodesic_from_base(
     // lists are short bridges, taken to points the walk has not reached; with them the
     // graph is symmetric (the union of both directions), which says which points form one
     // piece.
-    let mut reverse: Vec<Vec<(u32, f64)>> = vec![Vec::new(); neighbours.len()];
+    let mut unlisted: Vec<(u32, u32, f64)> = Vec::new();
     for i in 0..neighbours.len() {
         for &(j, w) in neighbours.of(i) {
             // j lists i when its list is not full (it then holds every point within the
@@ -976,10 +976,26 @@ fn geodesic_from_base(
                 _ => true,
             };
             if !listed {
-                reverse[j as usize].push((i as u32, w as f64));
+                unlisted.push((j, i as u32, w as f64));
             }
         }
     }
+    // Flat rows by the point that does not list the edge (a stable counting sort keeps
+    // each row in the order found), one allocation rather than one a point.
+    let mut starts = vec![0usize; neighbours.len() + 1];
+    for &(j, _, _) in &unlisted {
+        starts[j as usize + 1] += 1;
+    }
+    for q in 0..neighbours.len() {
+        starts[q + 1] += starts[q];
+    }
+    let mut flat = vec![(0u32, 0.0f64); unlisted.len()];
+    let mut next = starts.clone();
+    for &(j, i, w) in &unlisted {
+        flat[next[j as usize]] = (i, w);
+        next[j as usize] += 1;
+    }
+    let reverse = |q: usize| &flat[starts[q]..starts[q + 1]];
     // Points at the support plane, grouped into contacts. A tip dipping to the plane
     // is a contact too: seeding the walk there as well would merge two fronts, so the
     // walk starts from one contact only, the one nearest where the base has stood.
@@ -1021,7 +1037,7 @@ fn geodesic_from_base(
                     heap.push(Least(nd, j));
                 }
             }
-            for &(j, w) in &reverse[i as usize] {
+            for &(j, w) in reverse(i as usize) {
                 if dist[j as usize].is_infinite() {
                     bridges.push(Least(w, (j, i)));
                 }
@@ -1062,7 +1078,7 @@ fn geodesic_from_base(
     // from the point where it comes closest to what is already reached.
     let (label, count) = crate::spatial::flood_labels(neighbours.len(), |q, near| {
         near.extend(neighbours.of(q).iter().map(|&(j, _)| j as usize));
-        near.extend(reverse[q].iter().map(|&(j, _)| j as usize));
+        near.extend(reverse(q).iter().map(|&(j, _)| j as usize));
     });
     let mut members: Vec<Vec<u32>> = vec![Vec::new(); count];
     for (i, &l) in label.iter().enumerate() {
@@ -1159,7 +1175,7 @@ fn geodesic_from_base(
         for c in 0..count {
             // A bridge no nearer than the one held would not replace it (the margin covers
             // the f32 rounding of the pair's distance).
-            if joined[c] || bridge[c].is_some_and(|x| box_gap(from, c) > x.0 + 1e-6) {
+            if joined[c] || bridge[c].is_some_and(|x| box_gap(from, c) > x.0 * (1.0 + 1e-5) + 1e-9) {
                 continue;
             }
             if let Some(b) = closest(from, c)
