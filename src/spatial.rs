@@ -132,7 +132,7 @@ pub fn radius_knn(points: &[[f32; 3]], k: usize, radius_m: f64) -> KnnGraph {
     // forward: a cursor walks them, a few steps a cell, where a binary search would take
     // a dozen unpredictable ones.
     let mut bounds = [(0usize, 0usize); 5];
-    let mut block: Vec<usize> = Vec::new();
+    let mut block: Vec<u32> = Vec::new();
     let mut block_xyz: [Vec<f32>; 3] = Default::default();
     if k > 0 {
         for (c, &own) in cells.iter().enumerate() {
@@ -154,11 +154,11 @@ pub fn radius_knn(points: &[[f32; 3]], k: usize, radius_m: f64) -> KnnGraph {
             let (start, end) = (starts[c], starts[c + 1]);
             block.clear();
             for (a, b) in std::iter::once((start, end)).chain(runs.iter().copied()) {
-                block.extend(a..b);
+                block.extend(a as u32..b as u32);
             }
             for (axis, out) in [&xs, &ys, &zs].into_iter().zip(block_xyz.iter_mut()) {
                 out.clear();
-                out.extend(block.iter().map(|&j| axis[j]));
+                out.extend(block.iter().map(|&j| axis[j as usize]));
             }
             for m in start..end {
                 let (px, py, pz) = (xs[m], ys[m], zs[m]);
@@ -175,6 +175,7 @@ pub fn radius_knn(points: &[[f32; 3]], k: usize, radius_m: f64) -> KnnGraph {
                         .map(|((x, y), z)| sum_sq(px - x, py - y, pz - z)),
                 );
                 for (&d2, &j) in near.iter().zip(&block[from..]) {
+                    let j = j as usize;
                     if d2 <= r2 {
                         offer(&mut best[m * k..(m + 1) * k], rank(d2, keyed[j].1));
                         offer(&mut best[j * k..(j + 1) * k], rank(d2, keyed[m].1));
@@ -240,8 +241,10 @@ fn sum_sq(x: f32, y: f32, z: f32) -> f32 {
 
 /// Bias that makes a cell coordinate non-negative, so packed keys sort as (x, y, z).
 const CELL_BIAS: i64 = 1 << 20;
-/// Cells searched lie within ±this on every axis, so a neighbour cell's coordinate never
-/// wraps in 21 bits (±26 km at the 2.5 cm edge the walk uses).
+/// A point's cell lies in `-CELL_REACH..CELL_REACH` on every axis, so each neighbour cell
+/// (±1 an axis) has a biased coordinate in `0..2²¹`: none wraps, and `pack` stays linear
+/// and order-preserving, which the column cursors rely on (±26 km at the 2.5 cm edge the
+/// walk uses).
 const CELL_REACH: i32 = (1 << 20) - 1;
 
 /// One word per grid cell (21 bits an axis), ordered as (x, y, z).

@@ -258,7 +258,7 @@ impl GeometricEstimator {
                 // Motion onsets: a joint that moved starts motion in a share of the frames
                 // with an onset; one that never moved looks like no joint. So "a joint here"
                 // is a mixture, and a cell without onsets costs a joint little.
-                let o = self.cells.onsets[i];
+                let o = self.cells.onsets[i].min(m);
                 let moving = e.moving.at(o, m);
                 let still = e.still.at(o, m);
                 let motion = log_add(ln_moved + moving, ln_still + still) - still;
@@ -963,6 +963,7 @@ fn geodesic_from_base(
     // lists are short bridges, taken to points the walk has not reached; with them the
     // graph is symmetric (the union of both directions), which says which points form one
     // piece.
+    // (the point that does not list it, the point that does, length) per one-way edge.
     let mut unlisted: Vec<(u32, u32, f64)> = Vec::new();
     for i in 0..neighbours.len() {
         for &(j, w) in neighbours.of(i) {
@@ -982,19 +983,22 @@ fn geodesic_from_base(
     }
     // Flat rows by the point that does not list the edge (a stable counting sort keeps
     // each row in the order found), one allocation rather than one a point.
-    let mut starts = vec![0usize; neighbours.len() + 1];
-    for &(j, _, _) in &unlisted {
-        starts[j as usize + 1] += 1;
-    }
-    for q in 0..neighbours.len() {
-        starts[q + 1] += starts[q];
-    }
-    let mut flat = vec![(0u32, 0.0f64); unlisted.len()];
-    let mut next = starts.clone();
-    for &(j, i, w) in &unlisted {
-        flat[next[j as usize]] = (i, w);
-        next[j as usize] += 1;
-    }
+    let (starts, flat) = {
+        let mut starts = vec![0usize; neighbours.len() + 1];
+        for &(j, _, _) in &unlisted {
+            starts[j as usize + 1] += 1;
+        }
+        for q in 0..neighbours.len() {
+            starts[q + 1] += starts[q];
+        }
+        let mut flat = vec![(0u32, 0.0f64); unlisted.len()];
+        let mut at = starts.clone();
+        for &(j, i, w) in &unlisted {
+            flat[at[j as usize]] = (i, w);
+            at[j as usize] += 1;
+        }
+        (starts, flat)
+    };
     let reverse = |q: usize| &flat[starts[q]..starts[q + 1]];
     // Points at the support plane, grouped into contacts. A tip dipping to the plane
     // is a contact too: seeding the walk there as well would merge two fronts, so the
@@ -1118,18 +1122,6 @@ fn geodesic_from_base(
                 })
         })
         .collect();
-    let box_gap = |a: usize, b: usize| -> f64 {
-        let ([alo, ahi], [blo, bhi]) = (boxes[a], boxes[b]);
-        (0..3)
-            .map(|k| {
-                (blo[k] as f64 - ahi[k] as f64)
-                    .max(alo[k] as f64 - bhi[k] as f64)
-                    .max(0.0)
-                    .powi(2)
-            })
-            .sum::<f64>()
-            .sqrt()
-    };
     // Closest pair (distance, point in a, point in b) between two components.
     let closest = |a: usize, b: usize| -> Option<(f64, u32, u32)> {
         let (small, large, flipped) = if members[a].len() <= members[b].len() {
@@ -1138,19 +1130,10 @@ fn geodesic_from_base(
             (b, a, true)
         };
         let mut best: Option<(f64, u32, u32)> = None;
-        let [lo, hi] = boxes[large];
         for &i in &members[small] {
             let p = &pts[i as usize];
-            // No point of `large` is nearer than its box (margin for the f32 distance).
-            let to_box: f64 = (0..3)
-                .map(|k| {
-                    (lo[k] as f64 - p[k] as f64)
-                        .max(p[k] as f64 - hi[k] as f64)
-                        .max(0.0)
-                        .powi(2)
-                })
-                .sum();
-            if best.is_some_and(|b| to_box > b.0 * (1.0 + 1e-5) + 1e-12) {
+            // No point of `large` is nearer than its box.
+            if best.is_some_and(|b| beyond(box_gap2([*p, *p], boxes[large]), b.0)) {
                 continue;
             }
             let (d2, j) = match tree(large) {
@@ -1175,7 +1158,7 @@ fn geodesic_from_base(
         for c in 0..count {
             // A bridge no nearer than the one held would not replace it (the margin covers
             // the f32 rounding of the pair's distance).
-            if joined[c] || bridge[c].is_some_and(|x| box_gap(from, c) > x.0 * (1.0 + 1e-5) + 1e-9) {
+            if joined[c] || bridge[c].is_some_and(|x| beyond(box_gap2(boxes[from], boxes[c]), x.0 * x.0)) {
                 continue;
             }
             if let Some(b) = closest(from, c)
@@ -1425,6 +1408,27 @@ fn pair_penalty(excess: &[f64], p: usize, c: usize) -> f64 {
 }
 
 /// Squared distance from `p` to the segment `a`–`b`.
+/// Squared distance between two axis-aligned boxes (`[min, max]` corners; a point is the
+/// box `[p, p]`), zero where they overlap: no pair of points they hold is nearer.
+fn box_gap2(a: [[f32; 3]; 2], b: [[f32; 3]; 2]) -> f64 {
+    let ([alo, ahi], [blo, bhi]) = (a, b);
+    (0..3)
+        .map(|k| {
+            (blo[k] as f64 - ahi[k] as f64)
+                .max(alo[k] as f64 - bhi[k] as f64)
+                .max(0.0)
+                .powi(2)
+        })
+        .sum()
+}
+
+/// Whether squared distance `lower`, a bound below a pair's, rules the pair out against
+/// `held` (a squared distance measured in f32, which can read up to a few parts in 10⁷
+/// short): then the pair cannot beat it under a strict `<`.
+fn beyond(lower: f64, held: f64) -> bool {
+    lower > held * (1.0 + 1e-5) + 1e-12
+}
+
 fn seg_dist2(p: V, a: V, b: V) -> f64 {
     let ab = b - a;
     let t = ((p - a).dot(&ab) / ab.norm_squared().max(1e-12)).clamp(0.0, 1.0);
@@ -1456,7 +1460,7 @@ fn nearest_rank(xs: &[f64], q: f64) -> Option<f64> {
     }
     let mut v = xs.to_vec();
     let rank = ((v.len() - 1) as f64 * q).round() as usize;
-    // Selection, not a sort: it runs every frame over the whole history.
+    // Selection, not a sort: it runs every frame over the kept history.
     Some(*v.select_nth_unstable_by(rank, f64::total_cmp).1)
 }
 
@@ -1479,7 +1483,9 @@ fn ln_beta(a: f64, b: f64) -> f64 {
 /// ln B(k·w + a, (n − k)·w + b) − ln B(a, b): the Beta(a, b)-Binomial evidence of `k`
 /// hits in `n` trials of weight `w`, less the binomial coefficient (which every prior
 /// shares). lnΓ is tabulated by count, since a cell's counts grow a frame at a time and
-/// are re-scored every frame.
+/// are re-scored every frame. The same as `ln_beta` at those arguments, to the bit where
+/// `w`, `a`, `b` and `a + b` are exact in binary and `w` is 1 (the defaults); within a few
+/// ulps otherwise, since lnΓ's arguments are summed in another order.
 #[derive(Debug, Clone)]
 struct BetaEvidence {
     prior: [f64; 2],
@@ -1489,7 +1495,7 @@ struct BetaEvidence {
     tables: [Vec<f64>; 3],
 }
 
-/// Counts beyond this are scored without the table, so a long-running estimator's tables
+/// Counts from this on are scored without the table, so a long-running estimator's tables
 /// stay small.
 const EVIDENCE_TABLE_MAX: usize = 1 << 14;
 
@@ -1503,17 +1509,19 @@ impl BetaEvidence {
         }
     }
 
-    fn offsets(&self) -> [f64; 3] {
+    /// lnΓ(i·w + a), lnΓ(i·w + b) or lnΓ(i·w + a + b) for `t` 0, 1 or 2, computed: what
+    /// the tables hold, and what counts past them are scored with.
+    fn ln_gamma_at(&self, t: usize, i: u32) -> f64 {
         let [a, b] = self.prior;
-        [a, b, a + b]
+        ln_gamma(i as f64 * self.weight + [a, b, a + b][t])
     }
 
     fn reserve(&mut self, n: u32) {
         let want = (n as usize + 1).min(EVIDENCE_TABLE_MAX);
-        let (w, offsets) = (self.weight, self.offsets());
-        for (t, o) in self.tables.iter_mut().zip(offsets) {
-            for i in t.len()..want {
-                t.push(ln_gamma(i as f64 * w + o));
+        for t in 0..3 {
+            for i in self.tables[t].len()..want {
+                let g = self.ln_gamma_at(t, i as u32);
+                self.tables[t].push(g);
             }
         }
     }
@@ -1521,14 +1529,13 @@ impl BetaEvidence {
     /// The evidence of `k ≤ n` hits in `n` trials.
     fn at(&self, k: u32, n: u32) -> f64 {
         debug_assert!(k <= n, "{k} hits in {n} trials");
-        let (w, offsets) = (self.weight, self.offsets());
         let g = |t: usize, i: u32| {
             self.tables[t]
                 .get(i as usize)
                 .copied()
-                .unwrap_or_else(|| ln_gamma(i as f64 * w + offsets[t]))
+                .unwrap_or_else(|| self.ln_gamma_at(t, i))
         };
-        g(0, k) + g(1, n - k) - g(2, n) - self.norm
+        g(0, k) + g(1, n.saturating_sub(k)) - g(2, n) - self.norm
     }
 }
 
@@ -1563,6 +1570,18 @@ mod tests {
                 let direct = ln_beta(kw + prior[0], nw - kw + prior[1]) - ln_beta(prior[0], prior[1]);
                 assert!((e.at(k, n) - direct).abs() < 1e-9, "{prior:?} w {w}: {k} of {n}");
             }
+        }
+        // At the defaults (weight 1, priors exact in binary) the tables give the direct
+        // form's bits, which the estimator's results rely on staying what they were.
+        let mut e = BetaEvidence::new([1.5, 3.0], 1.0);
+        e.reserve(200);
+        for (k, n) in [(0, 0), (3, 17), (17, 17), (60, 199), (150, 300)] {
+            let (kf, nf) = (k as f64, n as f64);
+            assert_eq!(
+                e.at(k, n),
+                ln_beta(kf + 1.5, nf - kf + 3.0) - ln_beta(1.5, 3.0),
+                "{k} of {n}"
+            );
         }
         // With no trials, every prior gives the same (zero) evidence.
         assert_eq!(BetaEvidence::new([2.0, 5.0], 1.0).at(0, 0), 0.0);
