@@ -124,7 +124,7 @@ pub fn radius_knn(points: &[[f32; 3]], k: usize, radius_m: f64) -> KnnGraph {
     let mut best = vec![u64::MAX; n_pts.saturating_mul(k)];
     // Every pair within the radius, found once: each cell against itself and the 13 of its
     // 26 neighbours that come after it in key order (distances are symmetric, bit for bit).
-    let (mut runs, mut near): (Vec<(usize, usize)>, Vec<f32>) = (Vec::new(), Vec::new());
+    let mut near: Vec<f32> = Vec::new();
     // Columns (x + 1, y + dy) and (x, y + 1) whole, and the cell above in its own column.
     let columns = [(1, -1, -1), (1, 0, -1), (1, 1, -1), (0, 1, -1), (0, 0, 1)];
     // Where each column's run starts and ends among the cells. Cells are visited in key
@@ -137,7 +137,10 @@ pub fn radius_knn(points: &[[f32; 3]], k: usize, radius_m: f64) -> KnnGraph {
     if k > 0 {
         for (c, &own) in cells.iter().enumerate() {
             let [x, y, z] = unpack(own);
-            runs.clear();
+            // The cell's own points, then the later cells' runs, gathered into one block.
+            let (start, end) = (starts[c], starts[c + 1]);
+            block.clear();
+            block.extend(start as u32..end as u32);
             for ((dx, dy, dz), (lo, hi)) in columns.into_iter().zip(bounds.iter_mut()) {
                 let (first, last) = (pack([x + dx, y + dy, z + dz]), pack([x + dx, y + dy, z + 1]));
                 while *lo < cells.len() && cells[*lo] < first {
@@ -146,15 +149,7 @@ pub fn radius_knn(points: &[[f32; 3]], k: usize, radius_m: f64) -> KnnGraph {
                 while *hi < cells.len() && cells[*hi] <= last {
                     *hi += 1;
                 }
-                if *lo < *hi {
-                    runs.push((starts[*lo], starts[*hi]));
-                }
-            }
-            // The cell's own points, then the later cells' runs, gathered into one block.
-            let (start, end) = (starts[c], starts[c + 1]);
-            block.clear();
-            for (a, b) in std::iter::once((start, end)).chain(runs.iter().copied()) {
-                block.extend(a as u32..b as u32);
+                block.extend(starts[*lo] as u32..starts[*hi] as u32);
             }
             for (axis, out) in [&xs, &ys, &zs].into_iter().zip(block_xyz.iter_mut()) {
                 out.clear();

@@ -389,13 +389,11 @@ impl GeometricEstimator {
             for j in 1..=k_max {
                 let mut here = best[c * w + j];
                 if c >= lo && c < hi {
-                    let (mut score, mut from) = if j == 1 {
-                        (0.0, NONE)
-                    } else {
-                        best[(c + 1).saturating_sub(reach) * w + j - 1]
-                    };
+                    // Predecessors beyond the reach, then those within it.
+                    let first = (c + 1).saturating_sub(reach);
+                    let (mut score, mut from) = if j == 1 { (0.0, NONE) } else { best[first * w + j - 1] };
                     if j > 1 && c >= gap {
-                        for p in (c + 1).saturating_sub(reach)..=c - gap {
+                        for p in first..=c - gap {
                             let x = last[p * w + j - 1].0 - pair_penalty(excess, p, c);
                             if x > score {
                                 (score, from) = (x, p);
@@ -1407,7 +1405,6 @@ fn pair_penalty(excess: &[f64], p: usize, c: usize) -> f64 {
     at(p).min(at(c))
 }
 
-/// Squared distance from `p` to the segment `a`–`b`.
 /// Squared distance between two axis-aligned boxes (`[min, max]` corners; a point is the
 /// box `[p, p]`), zero where they overlap: no pair of points they hold is nearer.
 fn box_gap2(a: [[f32; 3]; 2], b: [[f32; 3]; 2]) -> f64 {
@@ -1429,6 +1426,7 @@ fn beyond(lower: f64, held: f64) -> bool {
     lower > held * (1.0 + 1e-5) + 1e-12
 }
 
+/// Squared distance from `p` to the segment `a`–`b`.
 fn seg_dist2(p: V, a: V, b: V) -> f64 {
     let ab = b - a;
     let t = ((p - a).dot(&ab) / ab.norm_squared().max(1e-12)).clamp(0.0, 1.0);
