@@ -120,64 +120,28 @@ pub fn radius_knn(points: &[[f32; 3]], k: usize, radius_m: f64) -> KnnGraph {
     let n_pts = keyed.len();
     // No point has more than n - 1 neighbours: rows no longer than that, however large k.
     let k = k.min(n_pts.saturating_sub(1));
-    // Each point's k best so far (see `offer`).
+    // Input index of each point in cell order.
+    let index: Vec<u32> = keyed.iter().map(|&(_, i)| i).collect();
+    // Each point's k best so far (see `offer`), a row a point.
     let mut best = vec![u64::MAX; n_pts.saturating_mul(k)];
-    // Every pair within the radius, found once: each cell against itself and the 13 of its
-    // 26 neighbours that come after it in key order (distances are symmetric, bit for bit).
-    let mut near: Vec<f32> = Vec::new();
-    // Columns (x + 1, y + dy) and (x, y + 1) whole, and the cell above in its own column.
-    let columns = [(1, -1, -1), (1, 0, -1), (1, 1, -1), (0, 1, -1), (0, 0, 1)];
-    // Where each column's run starts and ends among the cells. Cells are visited in key
-    // order and a column's bounds are the cell's key plus a fixed offset, so both only move
-    // forward: a cursor walks them, a few steps a cell, where a binary search would take
-    // a dozen unpredictable ones.
-    let mut bounds = [(0usize, 0usize); 5];
-    let mut block: Vec<u32> = Vec::new();
-    let mut block_xyz: [Vec<f32>; 3] = Default::default();
-    if k > 0 {
-        for (c, &own) in cells.iter().enumerate() {
-            let [x, y, z] = unpack(own);
-            // The cell's own points, then the later cells' runs, gathered into one block.
-            let (start, end) = (starts[c], starts[c + 1]);
-            block.clear();
-            block.extend(start as u32..end as u32);
-            for ((dx, dy, dz), (lo, hi)) in columns.into_iter().zip(bounds.iter_mut()) {
-                let (first, last) = (pack([x + dx, y + dy, z + dz]), pack([x + dx, y + dy, z + 1]));
-                while *lo < cells.len() && cells[*lo] < first {
-                    *lo += 1;
-                }
-                while *hi < cells.len() && cells[*hi] <= last {
-                    *hi += 1;
-                }
-                block.extend(starts[*lo] as u32..starts[*hi] as u32);
-            }
-            for (axis, out) in [&xs, &ys, &zs].into_iter().zip(block_xyz.iter_mut()) {
-                out.clear();
-                out.extend(block.iter().map(|&j| axis[j as usize]));
-            }
-            for m in start..end {
-                let (px, py, pz) = (xs[m], ys[m], zs[m]);
-                // The rest of its own cell, then the later cells: distances first, in a
-                // loop that vectorises.
-                let from = m - start + 1;
-                let [bx, by, bz] = &block_xyz;
-                near.clear();
-                near.extend(
-                    bx[from..]
-                        .iter()
-                        .zip(&by[from..])
-                        .zip(&bz[from..])
-                        .map(|((x, y), z)| sum_sq(px - x, py - y, pz - z)),
-                );
-                for (&d2, &j) in near.iter().zip(&block[from..]) {
-                    let j = j as usize;
-                    if d2 <= r2 {
-                        offer(&mut best[m * k..(m + 1) * k], rank(d2, keyed[j].1));
-                        offer(&mut best[j * k..(j + 1) * k], rank(d2, keyed[m].1));
-                    }
-                }
-            }
-        }
+    let grid = Grid {
+        cells: &cells,
+        starts: &starts,
+        xyz: [&xs, &ys, &zs],
+    };
+    // Each pair is offered to both its points' rows. Rows of the default length get a
+    // fixed-size path, whose insertion the compiler unrolls.
+    if k == FIXED_ROW {
+        let (rows, _) = best.as_chunks_mut::<FIXED_ROW>();
+        grid.pairs(r2, |m, j, d2| {
+            offer_fixed(&mut rows[m], rank(d2, index[j]));
+            offer_fixed(&mut rows[j], rank(d2, index[m]));
+        });
+    } else if k > 0 {
+        grid.pairs(r2, |m, j, d2| {
+            offer(&mut best[m * k..(m + 1) * k], rank(d2, index[j]));
+            offer(&mut best[j * k..(j + 1) * k], rank(d2, index[m]));
+        });
     }
     let mut graph = KnnGraph {
         spans: vec![[0, 0]; points.len()],
@@ -195,6 +159,86 @@ pub fn radius_knn(points: &[[f32; 3]], k: usize, radius_m: f64) -> KnnGraph {
         graph.spans[keyed[m].1 as usize] = [from, graph.items.len() as u32];
     }
     graph
+}
+
+/// The row length given a fixed-size path in `radius_knn` (the walk's default neighbours).
+const FIXED_ROW: usize = 8;
+
+/// Points sorted by cell: the occupied cells in key order, where each one's points start
+/// (one more entry than cells), and the points' coordinates in that order, an array an axis.
+struct Grid<'a> {
+    cells: &'a [u64],
+    starts: &'a [usize],
+    xyz: [&'a [f32]; 3],
+}
+
+impl Grid<'_> {
+    /// Calls `pair(m, j, d²)` once for every pair of points (in cell order) no farther apart
+    /// than `r2` squared, where the cell is the radius: each cell against itself and the
+    /// 13 of its 26 neighbours that come after it in key order (distances are symmetric,
+    /// bit for bit).
+    fn pairs(&self, r2: f32, mut pair: impl FnMut(usize, usize, f32)) {
+        let Grid { cells, starts, xyz } = *self;
+        // Columns (x + 1, y + dy) and (x, y + 1) whole, and the cell above in its own column.
+        let columns = [(1, -1, -1), (1, 0, -1), (1, 1, -1), (0, 1, -1), (0, 0, 1)];
+        // Where each column's run starts and ends among the cells. Cells are visited in key
+        // order and a column's bounds are the cell's key plus a fixed offset, so both only
+        // move forward: a cursor walks them, a few steps a cell, where a binary search would
+        // take a dozen unpredictable ones.
+        let mut bounds = [(0usize, 0usize); 5];
+        let mut block: Vec<u32> = Vec::new();
+        let mut block_xyz: [Vec<f32>; 3] = Default::default();
+        let (mut near, mut hits): (Vec<f32>, Vec<u32>) = (Vec::new(), Vec::new());
+        for (c, &own) in cells.iter().enumerate() {
+            let [x, y, z] = unpack(own);
+            // The cell's own points, then the later cells' runs, gathered into one block.
+            let (start, end) = (starts[c], starts[c + 1]);
+            block.clear();
+            block.extend(start as u32..end as u32);
+            for ((dx, dy, dz), (lo, hi)) in columns.into_iter().zip(bounds.iter_mut()) {
+                let (first, last) = (pack([x + dx, y + dy, z + dz]), pack([x + dx, y + dy, z + 1]));
+                while *lo < cells.len() && cells[*lo] < first {
+                    *lo += 1;
+                }
+                while *hi < cells.len() && cells[*hi] <= last {
+                    *hi += 1;
+                }
+                block.extend(starts[*lo] as u32..starts[*hi] as u32);
+            }
+            for (axis, out) in xyz.into_iter().zip(block_xyz.iter_mut()) {
+                out.clear();
+                out.extend(block.iter().map(|&j| axis[j as usize]));
+            }
+            let [bx, by, bz] = &block_xyz;
+            let [ox, oy, oz] = xyz.map(|axis| &axis[start..end]);
+            for (i, ((&px, &py), &pz)) in ox.iter().zip(oy).zip(oz).enumerate() {
+                let m = start + i;
+                // The rest of its own cell, then the later cells: distances first, in a
+                // loop that vectorises.
+                let from = i + 1;
+                near.clear();
+                near.extend(
+                    bx[from..]
+                        .iter()
+                        .zip(&by[from..])
+                        .zip(&bz[from..])
+                        .map(|((x, y), z)| sum_sq(px - x, py - y, pz - z)),
+                );
+                // The pairs within the radius, kept without a branch a pair (about half
+                // are in, unpredictably).
+                hits.clear();
+                hits.resize(near.len(), 0);
+                let mut n_hits = 0;
+                for (at, &d2) in near.iter().enumerate() {
+                    hits[n_hits] = at as u32;
+                    n_hits += (d2 <= r2) as usize;
+                }
+                for &at in &hits[..n_hits] {
+                    pair(m, block[from + at as usize] as usize, near[at as usize]);
+                }
+            }
+        }
+    }
 }
 
 /// A candidate neighbour as one word, distance² above the input index: a non-negative
@@ -220,6 +264,21 @@ fn offer(row: &mut [u64], c: u64) {
         at -= 1;
     }
     row[at] = c;
+}
+
+/// `offer` for a row of fixed length, without a branch a slot: each slot takes the one
+/// before it, the candidate or itself, whichever the sorted row with `c` holds there.
+#[inline(always)]
+fn offer_fixed<const K: usize>(row: &mut [u64; K], c: u64) {
+    if K == 0 || c >= row[K - 1] {
+        return;
+    }
+    let old = *row;
+    for i in (1..K).rev() {
+        let kept = if c < old[i] { c } else { old[i] };
+        row[i] = if c < old[i - 1] { old[i - 1] } else { kept };
+    }
+    row[0] = old[0].min(c);
 }
 
 /// Squared distance between two points.
