@@ -74,8 +74,10 @@ impl Belief {
 
     /// Replaces the belief with the fusion of `estimates`, each with its weight (a
     /// tempering exponent on its likelihood): posterior ∝ uniform prior × Π exp(w·logL).
-    /// Per count, link lengths are fused by inverse variance; joints come from the first
-    /// estimate that locates them.
+    /// A count an estimate gives -inf is ruled out; NaN or +inf says nothing about it; if
+    /// every count is ruled out the evidence contradicts itself and the posterior is
+    /// uniform. Per count, link lengths are fused by inverse variance; joints come from the
+    /// first estimate that locates them.
     pub fn fuse(&mut self, time_s: f64, estimates: &[(&str, f64, &Estimate)]) {
         let k = self.posterior.len();
         let mut log_post = vec![0.0f64; k];
@@ -87,11 +89,18 @@ impl Belief {
                 if let Some(ll) = n
                     .checked_sub(e.min_links)
                     .and_then(|j| e.log_likelihood.get(j as usize))
-                    && ll.is_finite()
                 {
-                    *lp += w * ll;
+                    if ll.is_finite() {
+                        *lp += w * ll;
+                    } else if *ll == f64::NEG_INFINITY && *w > 0.0 {
+                        // A weight of 0 takes nothing from an estimate, not even a veto.
+                        *lp = f64::NEG_INFINITY;
+                    }
                 }
             }
+        }
+        if log_post.iter().all(|&l| l == f64::NEG_INFINITY) {
+            log_post.fill(0.0);
         }
         let max = log_post.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         let z: f64 = log_post.iter().map(|l| (l - max).exp()).sum();
@@ -219,5 +228,57 @@ impl Belief {
             return bad("time_s is not finite".into());
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An estimate over counts 2..=4 with these log-likelihoods and no hypotheses.
+    fn estimate(log_likelihood: Vec<f64>) -> Estimate {
+        Estimate {
+            min_links: 2,
+            log_likelihood,
+            hypotheses: Vec::new(),
+            frames: 1,
+        }
+    }
+
+    #[test]
+    fn minus_infinity_rules_a_count_out_and_nan_says_nothing() {
+        let mut b = Belief::uniform(0, 2, 4);
+        let inf = f64::NEG_INFINITY;
+        b.fuse(0.0, &[("a", 1.0, &estimate(vec![0.0, inf, 1.0]))]);
+        assert_eq!(b.posterior[1], 0.0);
+        let e = 1f64.exp();
+        assert!((b.posterior[2] - e / (1.0 + e)).abs() < 1e-12, "{:?}", b.posterior);
+        // NaN from one estimator leaves that count to the others.
+        b.fuse(
+            0.0,
+            &[
+                ("a", 1.0, &estimate(vec![f64::NAN, 0.0, 0.0])),
+                ("b", 1.0, &estimate(vec![2.0, 2.0, 2.0])),
+            ],
+        );
+        assert!(
+            b.posterior.iter().all(|p| (p - 1.0 / 3.0).abs() < 1e-12),
+            "{:?}",
+            b.posterior
+        );
+        // A weight of 0 takes no veto; every count ruled out leaves the posterior uniform.
+        b.fuse(0.0, &[("a", 0.0, &estimate(vec![inf, 0.0, 0.0]))]);
+        assert!(
+            b.posterior.iter().all(|p| (p - 1.0 / 3.0).abs() < 1e-12),
+            "{:?}",
+            b.posterior
+        );
+        b.fuse(0.0, &[("a", 1.0, &estimate(vec![inf; 3]))]);
+        assert!(
+            b.posterior.iter().all(|p| (p - 1.0 / 3.0).abs() < 1e-12),
+            "{:?}",
+            b.posterior
+        );
+        assert!(b.check().is_ok());
     }
 }

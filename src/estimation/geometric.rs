@@ -269,7 +269,8 @@ impl GeometricEstimator {
     }
 
     /// Log marginal likelihood per joint count 0..=k_max over placements in `cells`
-    /// (sum over placements, spacing enforced), less the log number of placements.
+    /// (sum over placements, spacing enforced), less the log number of placements; -inf
+    /// for a count no placement fits.
     /// Two consecutive joints at cells p < c fewer than `reach_cells()` apart have
     /// `min(excess[p], excess[c])` taken off their score (`excess` as `cell_log_ratios`
     /// gives it, never below 0, which the shortcut where it is 0 relies on; empty for none).
@@ -362,7 +363,13 @@ impl GeometricEstimator {
         .into_iter()
         .map(f64::ln)
         .collect();
-        evidence.iter().zip(&count).map(|(e, n)| e - n).collect()
+        // A count with no placement at all (the arc is too short for its joints) is ruled
+        // out: -inf, where -inf less ln 0 would be NaN.
+        evidence
+            .iter()
+            .zip(&count)
+            .map(|(e, n)| if n.is_finite() { e - n } else { f64::NEG_INFINITY })
+            .collect()
     }
 
     /// The most likely placement of every joint count `0..=k_max` (cell indices, base to
@@ -1610,6 +1617,19 @@ mod tests {
         assert_eq!(est.best_placements(&r, &[], 2)[2], Some(vec![30, 70]));
         let ev = est.placement_evidence(&r, &[], 3);
         assert!(ev[2] > ev[1] && ev[2] > ev[3], "{ev:?}");
+    }
+
+    #[test]
+    fn a_count_whose_joints_do_not_fit_the_arc_is_ruled_out_not_nan() {
+        let cfg = crate::config::Config::default().geometric;
+        let gap = (cfg.min_joint_spacing_m / cfg.bin_m).round() as usize;
+        let est = GeometricEstimator::new(cfg, [2, 6]);
+        // Room for one joint `gap` cells from both ends, not for two `gap` apart.
+        let r = vec![1.0; 3 * gap - 1];
+        let ev = est.placement_evidence(&r, &[], 4);
+        assert!(ev[..2].iter().all(|x| x.is_finite()), "{ev:?}");
+        assert!(ev[2..].iter().all(|&x| x == f64::NEG_INFINITY), "{ev:?}");
+        assert_eq!(est.best_placements(&r, &[], 4)[2], None);
     }
 
     /// Surface points of a tube of radius `r` along the polyline `corners` (z ≥ 0 only).
