@@ -129,8 +129,8 @@ pub fn radius_knn(points: &[[f32; 3]], k: usize, radius_m: f64) -> KnnGraph {
         starts: &starts,
         xyz: [&xs, &ys, &zs],
     };
-    // Each pair is offered to both its points' rows. Rows of the default length get a
-    // fixed-size path, whose insertion the compiler unrolls.
+    // Each pair is offered to both its points' rows. Rows of the default length take a
+    // fixed-size insertion without a branch a slot (`offer_fixed`), others `offer`'s loop.
     if k == FIXED_ROW {
         let (rows, _) = best.as_chunks_mut::<FIXED_ROW>();
         grid.pairs(r2, |m, j, d2| {

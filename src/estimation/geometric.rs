@@ -621,7 +621,15 @@ impl Estimator for GeometricEstimator {
         // Two joints within the spill reach: the corners of one of them may be the other's
         // spill-over, so the pair is credited only what spill-over cannot explain.
         let k_max = self.max_links as usize - 1;
-        let evidence = self.placement_evidence(&ratios, &excess, k_max);
+        let mut evidence = self.placement_evidence(&ratios, &excess, k_max);
+        // A count whose joints do not all fit the arc seen (too short for them at the
+        // spacing, or the rest of the arm out of sight) scores as the largest count that
+        // fits: joints this estimator cannot place are no evidence against that count.
+        for j in 1..evidence.len() {
+            if evidence[j] == f64::NEG_INFINITY {
+                evidence[j] = evidence[j - 1];
+            }
+        }
         let seen = self.cells.visible.iter().any(|&v| v > 0);
         let log_likelihood = (0..k)
             .map(|i| {
@@ -1630,6 +1638,16 @@ mod tests {
         assert!(ev[..2].iter().all(|x| x.is_finite()), "{ev:?}");
         assert!(ev[2..].iter().all(|&x| x == f64::NEG_INFINITY), "{ev:?}");
         assert_eq!(est.best_placements(&r, &[], 4)[2], None);
+        // The estimate scores those counts as the largest that fits, not -inf or NaN.
+        let mut est = est;
+        est.frames = 10;
+        est.evidence.reserve(10);
+        est.grow_cells(r.len());
+        est.cells.visible.fill(10);
+        est.cells.corners[gap + 2] = 9;
+        let ll = est.estimate().log_likelihood;
+        assert!(ll[0].is_finite() && ll[0] > 0.0, "{ll:?}");
+        assert!(ll[1..].iter().all(|&x| x == ll[0]), "{ll:?}");
     }
 
     /// Surface points of a tube of radius `r` along the polyline `corners` (z ≥ 0 only).

@@ -89,7 +89,7 @@ pub struct Estimate {
     /// First link count of `log_likelihood` (the configured range's lower end).
     pub min_links: u32,
     /// Log-likelihood of everything seen so far under each link count, up to a constant;
-    /// all zeros when the estimator has no evidence.
+    /// all zeros when the estimator has no evidence, -inf for a count it rules out.
     pub log_likelihood: Vec<f64>,
     /// One hypothesis per link count, in the same order.
     pub hypotheses: Vec<Hypothesis>,
