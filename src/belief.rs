@@ -74,29 +74,40 @@ impl Belief {
 
     /// Replaces the belief with the fusion of `estimates`, each with its weight (a
     /// tempering exponent on its likelihood): posterior ∝ uniform prior × Π exp(w·logL).
-    /// A count an estimate gives -inf is ruled out; NaN or +inf says nothing about it; if
-    /// every count is ruled out the evidence contradicts itself and the posterior is
-    /// uniform. Per count, link lengths are fused by inverse variance; joints come from the
-    /// first estimate that locates them.
+    /// A count an estimate gives -inf is ruled out; NaN or +inf says nothing about it. An
+    /// estimate that rules out every count it covers is degenerate and is skipped, as is
+    /// one whose weight is not a finite positive number; if the estimates together rule
+    /// out every count the posterior is uniform. Per count, link lengths are fused by
+    /// inverse variance; joints come from the first estimate that locates them.
     pub fn fuse(&mut self, time_s: f64, estimates: &[(&str, f64, &Estimate)]) {
         let k = self.posterior.len();
         let mut log_post = vec![0.0f64; k];
         let mut frames = 0;
+        // One estimate's term per count: Some(w·logL), or None where it says nothing.
+        let mut terms: Vec<Option<f64>> = Vec::with_capacity(k);
         for (_, w, e) in estimates {
             frames = frames.max(e.frames);
-            for (i, lp) in log_post.iter_mut().enumerate() {
+            if !(w.is_finite() && *w > 0.0) {
+                continue;
+            }
+            terms.clear();
+            terms.extend((0..k).map(|i| {
                 let n = self.min_links + i as u32;
-                if let Some(ll) = n
+                let ll = *n
                     .checked_sub(e.min_links)
-                    .and_then(|j| e.log_likelihood.get(j as usize))
-                {
-                    if ll.is_finite() {
-                        *lp += w * ll;
-                    } else if *ll == f64::NEG_INFINITY && *w > 0.0 {
-                        // A weight of 0 takes nothing from an estimate, not even a veto.
-                        *lp = f64::NEG_INFINITY;
-                    }
+                    .and_then(|j| e.log_likelihood.get(j as usize))?;
+                if ll == f64::NEG_INFINITY {
+                    return Some(ll);
                 }
+                // Finite evidence that overflows once weighted says nothing either.
+                Some(w * ll).filter(|x| x.is_finite())
+            }));
+            let mut said = terms.iter().flatten().peekable();
+            if said.peek().is_some() && said.all(|&x| x == f64::NEG_INFINITY) {
+                continue;
+            }
+            for (lp, t) in log_post.iter_mut().zip(&terms) {
+                *lp += t.unwrap_or(0.0);
             }
         }
         if log_post.iter().all(|&l| l == f64::NEG_INFINITY) {
@@ -245,40 +256,45 @@ mod tests {
         }
     }
 
+    /// Whether the posterior is uniform over its counts.
+    fn uniform(b: &Belief) -> bool {
+        let n = b.posterior.len() as f64;
+        b.posterior.iter().all(|p| (p - 1.0 / n).abs() < 1e-12)
+    }
+
     #[test]
-    fn minus_infinity_rules_a_count_out_and_nan_says_nothing() {
+    fn minus_infinity_rules_a_count_out_and_nan_or_plus_infinity_says_nothing() {
         let mut b = Belief::uniform(0, 2, 4);
         let inf = f64::NEG_INFINITY;
+        let e = 1f64.exp();
         b.fuse(0.0, &[("a", 1.0, &estimate(vec![0.0, inf, 1.0]))]);
         assert_eq!(b.posterior[1], 0.0);
-        let e = 1f64.exp();
         assert!((b.posterior[2] - e / (1.0 + e)).abs() < 1e-12, "{:?}", b.posterior);
-        // NaN from one estimator leaves that count to the others.
+        // NaN from one estimator leaves that count to the others; +inf says nothing either.
+        let others = estimate(vec![2.0, 2.0, 2.0]);
         b.fuse(
             0.0,
-            &[
-                ("a", 1.0, &estimate(vec![f64::NAN, 0.0, 0.0])),
-                ("b", 1.0, &estimate(vec![2.0, 2.0, 2.0])),
-            ],
+            &[("a", 1.0, &estimate(vec![f64::NAN, 0.0, 0.0])), ("b", 1.0, &others)],
         );
-        assert!(
-            b.posterior.iter().all(|p| (p - 1.0 / 3.0).abs() < 1e-12),
-            "{:?}",
-            b.posterior
-        );
-        // A weight of 0 takes no veto; every count ruled out leaves the posterior uniform.
-        b.fuse(0.0, &[("a", 0.0, &estimate(vec![inf, 0.0, 0.0]))]);
-        assert!(
-            b.posterior.iter().all(|p| (p - 1.0 / 3.0).abs() < 1e-12),
-            "{:?}",
-            b.posterior
-        );
-        b.fuse(0.0, &[("a", 1.0, &estimate(vec![inf; 3]))]);
-        assert!(
-            b.posterior.iter().all(|p| (p - 1.0 / 3.0).abs() < 1e-12),
-            "{:?}",
-            b.posterior
-        );
+        assert!(uniform(&b), "{:?}", b.posterior);
+        b.fuse(0.0, &[("a", 1.0, &estimate(vec![f64::INFINITY, 0.0, 0.0]))]);
+        assert!(uniform(&b), "{:?}", b.posterior);
+        // An estimate that rules out every count is skipped, not let erase the others.
+        let others = estimate(vec![0.0, 0.0, 1.0]);
+        b.fuse(0.0, &[("a", 1.0, &estimate(vec![inf; 3])), ("b", 1.0, &others)]);
+        assert!((b.posterior[2] - e / (2.0 + e)).abs() < 1e-12, "{:?}", b.posterior);
+        // Two that rule out complementary counts leave nothing: uniform.
+        let others = estimate(vec![0.0, 0.0, inf]);
+        b.fuse(0.0, &[("a", 1.0, &estimate(vec![inf, inf, 0.0])), ("b", 1.0, &others)]);
+        assert!(uniform(&b), "{:?}", b.posterior);
+        // Weights that are no tempering exponent take nothing, not even a veto; evidence
+        // that overflows once weighted says nothing.
+        for w in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            b.fuse(0.0, &[("a", w, &estimate(vec![0.0, 1.0, inf]))]);
+            assert!(uniform(&b), "weight {w}: {:?}", b.posterior);
+        }
+        b.fuse(0.0, &[("a", 10.0, &estimate(vec![f64::MAX, 0.0, 0.0]))]);
+        assert!(uniform(&b), "{:?}", b.posterior);
         assert!(b.check().is_ok());
     }
 }

@@ -226,8 +226,9 @@ impl Grid<'_> {
                 );
                 // The pairs within the radius, kept without a branch a pair (about half
                 // are in, unpredictably).
-                hits.clear();
-                hits.resize(near.len(), 0);
+                if hits.len() < near.len() {
+                    hits.resize(near.len(), 0);
+                }
                 let mut n_hits = 0;
                 for (at, &d2) in near.iter().enumerate() {
                     hits[n_hits] = at as u32;

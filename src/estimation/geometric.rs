@@ -1628,7 +1628,7 @@ mod tests {
     }
 
     #[test]
-    fn a_count_whose_joints_do_not_fit_the_arc_is_ruled_out_not_nan() {
+    fn a_count_whose_joints_do_not_fit_the_arc_scores_as_the_largest_that_fits() {
         let cfg = crate::config::Config::default().geometric;
         let gap = (cfg.min_joint_spacing_m / cfg.bin_m).round() as usize;
         let est = GeometricEstimator::new(cfg, [2, 6]);
@@ -1644,7 +1644,8 @@ mod tests {
         est.evidence.reserve(10);
         est.grow_cells(r.len());
         est.cells.visible.fill(10);
-        est.cells.corners[gap + 2] = 9;
+        // A corner record in the middle cell, where the one joint that fits may go.
+        est.cells.corners[r.len() / 2] = 9;
         let ll = est.estimate().log_likelihood;
         assert!(ll[0].is_finite() && ll[0] > 0.0, "{ll:?}");
         assert!(ll[1..].iter().all(|&x| x == ll[0]), "{ll:?}");
