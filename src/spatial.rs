@@ -156,7 +156,7 @@ pub fn radius_knn(points: &[[f32; 3]], k: usize, radius_m: f64) -> KnnGraph {
                 .take_while(|&&c| c != u64::MAX)
                 .map(|&c| (c as u32, f32::from_bits((c >> 32) as u32).sqrt())),
         );
-        graph.spans[keyed[m].1 as usize] = [from, graph.items.len() as u32];
+        graph.spans[index[m] as usize] = [from, graph.items.len() as u32];
     }
     graph
 }
