@@ -218,6 +218,22 @@ fn outcomes_file_lists_every_sequence_beside_its_truth_and_agrees_with_the_repor
         for (row, o) in doc.sequences.iter().zip(&lib.outcomes[name.as_str()]) {
             assert_eq!(row.estimates[k].map_probability, o.belief.map_count().1, "{name}");
             assert_eq!(Some(row.estimates[k].p_true), o.p_true.last().copied(), "{name}");
+            assert_eq!(row.estimates[k].posterior, o.belief.posterior, "{name}");
+            assert_eq!(row.estimates[k].min_links, 2, "{name}");
+        }
+    }
+    // A weight is a tempering exponent: one estimator at weight 2 believes what it believes
+    // fused with itself.
+    let doubled = eval::estimator_specs(&["skeleton-span^2".into()], None, &cfg).unwrap();
+    let lib2 = eval::evaluate(&cfg, &opts, &doubled, &|_| {}).unwrap();
+    for (row, o) in doc.sequences.iter().zip(&lib2.outcomes["skeleton-span^2"]) {
+        for (a, b) in row.estimates[1].posterior.iter().zip(&o.belief.posterior) {
+            assert!(
+                (a - b).abs() < 1e-12,
+                "{:?} against {:?}",
+                row.estimates[1].posterior,
+                o.belief.posterior
+            );
         }
     }
     assert!(

@@ -185,7 +185,8 @@ pub struct EstimatorSpec {
     pub parts: Vec<(f64, EstimatorFactory)>,
 }
 
-/// The estimators `eval` knows, by name. A name may fuse several with `+` (weights 1).
+/// The estimators `eval` knows, by name. A name may fuse several with `+`, each with
+/// weight 1 or the tempering exponent written after a `^` (`geometric+pipeline^0.5`).
 pub const KNOWN_ESTIMATORS: &[&str] = &[GEOMETRIC, "holistic", "pipeline", SKELETON_SPAN];
 
 /// The simulator's support plane (world z = 0) in `camera`'s optical frame, normal up:
@@ -229,6 +230,7 @@ pub fn estimator_specs(names: &[String], models_dir: Option<&Path>, cfg: &Config
     for name in names {
         let mut parts: Vec<(f64, EstimatorFactory)> = Vec::new();
         for part in name.split('+').map(str::trim) {
+            let (part, weight) = split_weight(part, name)?;
             let factory: EstimatorFactory = match part {
                 GEOMETRIC => {
                     let (g, counts) = (cfg.geometric.clone(), cfg.chain.link_count);
@@ -253,7 +255,7 @@ pub fn estimator_specs(names: &[String], models_dir: Option<&Path>, cfg: &Config
                     )));
                 }
             };
-            parts.push((1.0, factory));
+            parts.push((weight, factory));
         }
         specs.push(EstimatorSpec {
             name: name.clone(),
@@ -261,6 +263,20 @@ pub fn estimator_specs(names: &[String], models_dir: Option<&Path>, cfg: &Config
         });
     }
     Ok(specs)
+}
+
+/// `name` or `name^w`: the estimator's name and its weight (1 when unwritten); a weight
+/// that is not a finite positive number is an error naming the spec.
+fn split_weight<'a>(part: &'a str, spec: &str) -> Result<(&'a str, f64)> {
+    let Some((name, w)) = part.split_once('^') else {
+        return Ok((part, 1.0));
+    };
+    match w.trim().parse::<f64>() {
+        Ok(w) if w.is_finite() && w > 0.0 => Ok((name.trim(), w)),
+        _ => Err(Error::Config(format!(
+            "weight {w:?} of {name:?} in {spec:?}: must be a finite positive number"
+        ))),
+    }
 }
 
 /// Errors of one located joint of a sequence's MAP hypothesis.
@@ -771,6 +787,36 @@ mod tests {
         assert_eq!(e.len(), 1);
         assert!((e[0].position_m - 0.1).abs() < 1e-12);
         assert!((e[0].axis_deg - 90.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_spec_part_carries_its_weight_after_a_caret() {
+        let cfg = Config::default();
+        let specs = estimator_specs(&["geometric^0.5+skeleton-span".into()], None, &cfg).unwrap();
+        let weights: Vec<f64> = specs[0].parts.iter().map(|(w, _)| *w).collect();
+        assert_eq!(weights, [0.5, 1.0]);
+        for bad in [
+            "geometric^0",
+            "geometric^-1",
+            "geometric^nan",
+            "geometric^inf",
+            "geometric^",
+        ] {
+            let err = estimator_specs(&[bad.into()], None, &cfg).err().map(|e| e.to_string());
+            assert!(
+                err.as_deref()
+                    .is_some_and(|e| e.contains("must be a finite positive number")),
+                "{bad}: {err:?}"
+            );
+        }
+        let err = estimator_specs(&["geometrik^2".into()], None, &cfg)
+            .err()
+            .map(|e| e.to_string());
+        assert!(
+            err.as_deref()
+                .is_some_and(|e| e.contains("unknown estimator \"geometrik\"")),
+            "{err:?}"
+        );
     }
 
     #[test]

@@ -11,7 +11,7 @@ use crate::error::{Error, Result};
 /// Schema name of the outcomes document.
 pub const SCHEMA: &str = "morph.eval.outcomes";
 /// Version of the outcomes document's layout.
-pub const VERSION: u32 = 1;
+pub const VERSION: u32 = 2;
 
 /// Every sequence's outcome under every spec.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -61,6 +61,11 @@ pub struct RowEstimate {
     pub frames_to_confident: Option<usize>,
     /// Link lengths of the most probable hypothesis, metres; empty when it carries none.
     pub link_lengths_m: Vec<f64>,
+    /// Smallest link count the posterior covers.
+    pub min_links: u32,
+    /// Final posterior over the link count, from `min_links` up: enough to refit how
+    /// estimators are weighted or tempered without replaying the corpus.
+    pub posterior: Vec<f64>,
 }
 
 impl OutcomesDocument {
@@ -105,6 +110,8 @@ impl OutcomesDocument {
                             p_true: s.p_true.last().copied().unwrap_or(0.0),
                             frames_to_confident: frames_to_confident(&s.p_true, CONFIDENT),
                             link_lengths_m: s.belief.map_hypothesis().links.iter().map(|l| l.length_m).collect(),
+                            min_links: s.belief.min_links,
+                            posterior: s.belief.posterior.clone(),
                         }
                     })
                     .collect(),
@@ -146,6 +153,17 @@ impl OutcomesDocument {
                 doc.specs.len()
             )));
         }
+        for row in &doc.sequences {
+            for (spec, e) in doc.specs.iter().zip(&row.estimates) {
+                let sum: f64 = e.posterior.iter().sum();
+                if e.posterior.iter().any(|p| !(0.0..=1.0).contains(p)) || (sum - 1.0).abs() > 1e-6 {
+                    return Err(outcomes_err(format!(
+                        "sequence {}, spec {spec:?}: posterior {:?} is not a distribution",
+                        row.id, e.posterior
+                    )));
+                }
+            }
+        }
         Ok(doc)
     }
 }
@@ -178,6 +196,8 @@ mod tests {
                     p_true: 0.875,
                     frames_to_confident: None,
                     link_lengths_m: vec![0.31, 0.24, 0.41],
+                    min_links: 2,
+                    posterior: vec![0.1, 0.875, 0.025, 0.0, 0.0],
                 }],
             }],
         }
@@ -197,8 +217,11 @@ mod tests {
         d.schema = "morph.corpus.manifest".into();
         assert!(err(&d.to_json().unwrap()).contains("schema is \"morph.corpus.manifest\""));
         let mut d = doc();
-        d.version = 2;
-        assert!(err(&d.to_json().unwrap()).contains("version 2"));
+        d.version = 1;
+        assert!(err(&d.to_json().unwrap()).contains("version 1 is not the supported 2"));
+        let mut d = doc();
+        d.sequences[0].estimates[0].posterior[1] = 0.5;
+        assert!(err(&d.to_json().unwrap()).contains("sequence 3, spec \"geometric\": posterior"));
         let mut d = doc();
         d.specs.push("pipeline".into());
         assert!(err(&d.to_json().unwrap()).contains("sequence 3 has 1 estimates for 2 specs"));
