@@ -114,6 +114,11 @@ pub struct GeometricConfig {
     /// Divides the log-likelihoods handed to the belief: calibrated on a held-out corpus so
     /// that stated confidence matches accuracy (see README, "Results").
     pub temperature: f64,
+    /// Share of sequences in which the estimator's model of the arm fails wholesale (a fold
+    /// the walk crosses, an arm it mostly does not see); its evidence then says nothing, so
+    /// the count likelihood is `(1 - share) · softmax(evidence / temperature) + share / K`
+    /// over the K counts. Calibrated with `temperature` (see README, "Results").
+    pub failure_share: f64,
     /// Arc distance within which a frame's corner is matched to a joint, metres.
     pub match_tolerance_m: f64,
     /// Frames whose fits (joint centres, tip) are kept for the lengths; the corner record
@@ -618,6 +623,9 @@ impl Config {
         ] {
             check(v.is_finite() && v > 0.0, || format!("geometric.{k} = {v}: must be > 0"))?;
         }
+        check((0.0..1.0).contains(&g.failure_share), || {
+            format!("geometric.failure_share = {}: must lie in [0, 1)", g.failure_share)
+        })?;
         check(g.history_frames >= 1, || {
             format!("geometric.history_frames = {}: must be >= 1", g.history_frames)
         })?;
@@ -710,6 +718,13 @@ mod tests {
         for (from, to, key) in [
             ("fold_deg = 130.0", "fold_deg = 200.0", "geometric.fold_deg"),
             ("fold_span_m = 0.15", "fold_span_m = 0.0", "geometric.fold_span_m"),
+            ("failure_share = 0.02", "failure_share = 1.0", "geometric.failure_share"),
+            (
+                "failure_share = 0.02",
+                "failure_share = -0.1",
+                "geometric.failure_share",
+            ),
+            ("failure_share = 0.02", "failure_share = nan", "geometric.failure_share"),
         ] {
             assert!(DEFAULT_TOML.contains(from), "{from}");
             let e = Config::from_toml_str(&DEFAULT_TOML.replace(from, to))

@@ -631,16 +631,17 @@ impl Estimator for GeometricEstimator {
             }
         }
         let seen = self.cells.visible.iter().any(|&v| v > 0);
-        let log_likelihood = (0..k)
-            .map(|i| {
-                let joints = self.min_links as usize + i - 1;
-                if seen {
+        let log_likelihood = if seen {
+            let tempered: Vec<f64> = (0..k)
+                .map(|i| {
+                    let joints = self.min_links as usize + i - 1;
                     evidence.get(joints).copied().unwrap_or(f64::NEG_INFINITY) / self.cfg.temperature
-                } else {
-                    0.0
-                }
-            })
-            .collect();
+                })
+                .collect();
+            with_failure_share(&tempered, self.cfg.failure_share)
+        } else {
+            vec![0.0; k]
+        };
         let placements = self.best_placements(&ratios, &excess, k_max);
         // One tip for every hypothesis.
         let tip_arc = median(&self.tip_arcs).unwrap_or(self.arc_max);
@@ -661,6 +662,33 @@ impl Estimator for GeometricEstimator {
     fn reset(&mut self) {
         *self = Self::new(self.cfg.clone(), [self.min_links as usize, self.max_links as usize]);
     }
+}
+
+/// Log-likelihoods `ll` (one per count) as a mixture: with probability `share` the model
+/// behind them failed and says nothing (uniform), otherwise they hold. Normalised to sum to
+/// one in probability; `share = 0` leaves the normalised `ll`. A count `ll` rules out
+/// (-inf) keeps `share / K`; a NaN stays NaN (no evidence, to the belief) and takes no part.
+fn with_failure_share(ll: &[f64], share: f64) -> Vec<f64> {
+    let top = ll
+        .iter()
+        .copied()
+        .filter(|x| !x.is_nan())
+        .fold(f64::NEG_INFINITY, f64::max);
+    if !top.is_finite() {
+        // Nothing is possible, or nothing scored: no evidence.
+        return vec![0.0; ll.len()];
+    }
+    let z: f64 = ll.iter().filter(|x| !x.is_nan()).map(|&x| (x - top).exp()).sum();
+    let floor = share / ll.len() as f64;
+    ll.iter()
+        .map(|&x| {
+            if x.is_nan() {
+                x
+            } else {
+                ((1.0 - share) * (x - top).exp() / z + floor).ln()
+            }
+        })
+        .collect()
 }
 
 /// Appends `x`, dropping the oldest entries beyond `cap`: lengths do not change, so recent
@@ -1628,6 +1656,28 @@ mod tests {
     }
 
     #[test]
+    fn a_failure_share_bounds_what_any_evidence_can_say() {
+        let p = |ll: &[f64]| ll.iter().map(|x| x.exp()).collect::<Vec<f64>>();
+        // Overwhelming evidence for the first count: the others keep share / K each.
+        let out = p(&with_failure_share(&[0.0, -1e6, -1e6, f64::NEG_INFINITY], 0.02));
+        assert!((out[0] - (0.98 + 0.005)).abs() < 1e-12, "{out:?}");
+        for q in &out[1..] {
+            assert!((q - 0.005).abs() < 1e-12, "{out:?}");
+        }
+        // No share: the softmax, whatever the offset.
+        let out = p(&with_failure_share(&[10.0 + 2f64.ln(), 10.0, 10.0], 0.0));
+        for (q, want) in out.iter().zip([0.5, 0.25, 0.25]) {
+            assert!((q - want).abs() < 1e-12, "{out:?}");
+        }
+        // Probabilities sum to one; a NaN stays NaN and takes no part.
+        let out = p(&with_failure_share(&[-3.0, f64::NAN, -1.0], 0.1));
+        assert!(out[1].is_nan());
+        assert!((out[0] + out[2] + 0.1 / 3.0 - 1.0).abs() < 1e-12, "{out:?}");
+        // Nothing possible: no evidence at all.
+        assert_eq!(with_failure_share(&[f64::NEG_INFINITY; 3], 0.02), vec![0.0; 3]);
+    }
+
+    #[test]
     fn a_count_whose_joints_do_not_fit_the_arc_scores_as_the_largest_that_fits() {
         let cfg = crate::config::Config::default().geometric;
         let gap = (cfg.min_joint_spacing_m / cfg.bin_m).round() as usize;
@@ -1646,8 +1696,9 @@ mod tests {
         est.cells.visible.fill(10);
         // A corner record in the middle cell, where the one joint that fits may go.
         est.cells.corners[r.len() / 2] = 9;
+        // Every count then ties with the two links that fit.
         let ll = est.estimate().log_likelihood;
-        assert!(ll[0].is_finite() && ll[0] > 0.0, "{ll:?}");
+        assert!(ll[0].is_finite(), "{ll:?}");
         assert!(ll[1..].iter().all(|&x| x == ll[0]), "{ll:?}");
     }
 

@@ -208,9 +208,11 @@ pub const DEFAULT_SPECS: &[&str] = &[DEFAULT_ESTIMATOR, GEOMETRIC, "pipeline", "
 #[cfg(not(feature = "learned"))]
 pub const DEFAULT_SPECS: &[&str] = &[GEOMETRIC, SKELETON_SPAN];
 
-/// The estimator the service uses: the best fused one measured (README, "Results").
+/// The estimator the service uses: the best fused one measured (README, "Results"). Each
+/// part is calibrated alone; the weights, fitted on the calibration corpus of seed 7002,
+/// temper the two because they watch the same arm and their evidence overlaps.
 #[cfg(feature = "learned")]
-pub const DEFAULT_ESTIMATOR: &str = "geometric+pipeline";
+pub const DEFAULT_ESTIMATOR: &str = "geometric^0.8+pipeline^0.75";
 /// The estimator the service uses (no learned models in this build).
 #[cfg(not(feature = "learned"))]
 pub const DEFAULT_ESTIMATOR: &str = GEOMETRIC;
