@@ -669,23 +669,24 @@ impl Estimator for GeometricEstimator {
 /// one in probability; `share = 0` leaves the normalised `ll`. A count `ll` rules out
 /// (-inf) keeps `share / K`; a NaN stays NaN (no evidence, to the belief) and takes no part.
 fn with_failure_share(ll: &[f64], share: f64) -> Vec<f64> {
-    let top = ll
+    // In log space throughout, so that with no share a count far below the others keeps
+    // its finite (normalised) score instead of underflowing to "ruled out".
+    let total = ll
         .iter()
         .copied()
         .filter(|x| !x.is_nan())
-        .fold(f64::NEG_INFINITY, f64::max);
-    if !top.is_finite() {
+        .fold(f64::NEG_INFINITY, log_add);
+    if !total.is_finite() {
         // Nothing is possible, or nothing scored: no evidence.
         return vec![0.0; ll.len()];
     }
-    let z: f64 = ll.iter().filter(|x| !x.is_nan()).map(|&x| (x - top).exp()).sum();
-    let floor = share / ll.len() as f64;
+    let (kept, floor) = ((1.0 - share).ln(), (share / ll.len() as f64).ln());
     ll.iter()
         .map(|&x| {
             if x.is_nan() {
                 x
             } else {
-                ((1.0 - share) * (x - top).exp() / z + floor).ln()
+                log_add(kept + x - total, floor)
             }
         })
         .collect()
@@ -1669,6 +1670,9 @@ mod tests {
         for (q, want) in out.iter().zip([0.5, 0.25, 0.25]) {
             assert!((q - want).abs() < 1e-12, "{out:?}");
         }
+        // No share, and a count far below the others: finite, not underflowed to -inf.
+        let out = with_failure_share(&[0.0, -1000.0], 0.0);
+        assert!((out[1] + 1000.0).abs() < 1e-9, "{out:?}");
         // Probabilities sum to one; a NaN stays NaN and takes no part.
         let out = p(&with_failure_share(&[-3.0, f64::NAN, -1.0], 0.1));
         assert!(out[1].is_nan());
