@@ -74,7 +74,8 @@ impl Belief {
 
     /// Replaces the belief with the fusion of `estimates`, each with its weight (a
     /// tempering exponent on its likelihood): posterior ∝ uniform prior × Π exp(w·logL).
-    /// A count an estimate gives -inf is ruled out; NaN or +inf says nothing about it. An
+    /// A count an estimate gives -inf is ruled out; NaN or +inf says nothing about it and
+    /// takes that estimate's average likelihood over the counts it does score. An
     /// estimate that rules out every count it covers is degenerate and is skipped, as is
     /// one whose weight is not a finite positive number; if the estimates together rule
     /// out every count the posterior is uniform. Per count, link lengths are fused by
@@ -102,12 +103,21 @@ impl Belief {
                 // Finite evidence that overflows once weighted says nothing either.
                 Some(w * ll).filter(|x| x.is_finite())
             }));
-            let mut said = terms.iter().flatten().peekable();
-            if said.peek().is_some() && said.all(|&x| x == f64::NEG_INFINITY) {
+            let said: Vec<f64> = terms.iter().flatten().copied().collect();
+            let top = said.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            if !said.is_empty() && top == f64::NEG_INFINITY {
                 continue;
             }
+            // A count it says nothing about takes its average likelihood over the counts it
+            // does speak to (log-mean-exp): neutral, where 0 would be the best score of a
+            // normalised likelihood and so favour the count it could not score.
+            let neutral = if said.is_empty() {
+                0.0
+            } else {
+                top + (said.iter().map(|x| (x - top).exp()).sum::<f64>() / said.len() as f64).ln()
+            };
             for (lp, t) in log_post.iter_mut().zip(&terms) {
-                *lp += t.unwrap_or(0.0);
+                *lp += t.unwrap_or(neutral);
             }
         }
         if log_post.iter().all(|&l| l == f64::NEG_INFINITY) {
@@ -279,6 +289,12 @@ mod tests {
         assert!(uniform(&b), "{:?}", b.posterior);
         b.fuse(0.0, &[("a", 1.0, &estimate(vec![f64::INFINITY, 0.0, 0.0]))]);
         assert!(uniform(&b), "{:?}", b.posterior);
+        // Saying nothing is not the best score: a NaN beside normalised log-likelihoods
+        // takes their average, so it neither wins nor loses.
+        b.fuse(0.0, &[("a", 1.0, &estimate(vec![f64::NAN, -5.0, -5.0]))]);
+        assert!(uniform(&b), "{:?}", b.posterior);
+        b.fuse(0.0, &[("a", 1.0, &estimate(vec![f64::NAN, 1f64.ln(), 3f64.ln()]))]);
+        assert!((b.posterior[0] - 2.0 / 6.0).abs() < 1e-12, "{:?}", b.posterior);
         // An estimate that rules out every count is skipped, not let erase the others.
         let others = estimate(vec![0.0, 0.0, 1.0]);
         b.fuse(0.0, &[("a", 1.0, &estimate(vec![inf; 3])), ("b", 1.0, &others)]);
