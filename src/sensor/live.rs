@@ -312,7 +312,9 @@ impl LiveCloudSource {
 }
 
 /// Publishes `msg` on `key` as CDR (encoding `application/cdr`), with the rmw_zenoh
-/// attachment when given, blocking until zenoh has taken it.
+/// attachment when given, blocking until zenoh has taken it. Congestion blocks rather
+/// than drops (zenoh's default for puts), so a replayed recording loses no frame when the
+/// link is slow; a driver that prefers fresh frames to complete ones should not use this.
 pub fn publish_pointcloud2(
     session: &Session,
     key: &str,
@@ -323,6 +325,7 @@ pub fn publish_pointcloud2(
         .put(key, encode_cdr(msg))
         .encoding(Encoding::APPLICATION_CDR)
         .attachment(attachment.map(RmwAttachment::to_bytes))
+        .congestion_control(zenoh::qos::CongestionControl::Block)
         .wait()
         .map_err(|e| Error::Network(format!("publishing on '{key}': {e}")))
 }
