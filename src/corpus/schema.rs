@@ -399,6 +399,18 @@ impl SequenceRecord {
         self.observability.iter().all(|o| o.observable)
     }
 
+    /// The smallest range any revolute joint moved through while visible, radians;
+    /// `None` for a chain without revolute joints.
+    pub fn least_revolute_motion_rad(&self) -> Option<f64> {
+        self.chain
+            .joints
+            .iter()
+            .zip(&self.observability)
+            .filter(|(j, _)| j.kind == JointKind::Revolute)
+            .map(|(_, o)| o.motion)
+            .reduce(f64::min)
+    }
+
     /// The setup needed to re-render this sequence (camera at its first frame's pose).
     pub fn setup(&self) -> Result<SequenceSetup> {
         let pose = match self.frames.first() {

@@ -301,6 +301,8 @@ pub struct SequenceOutcome {
     pub true_lengths: Vec<f64>,
     /// Whether every joint was observable.
     pub fully_observable: bool,
+    /// The smallest range any revolute joint moved through while visible, radians.
+    pub least_motion_rad: Option<f64>,
     /// p(true count) after each frame.
     pub p_true: Vec<f64>,
     /// The belief after the last frame.
@@ -383,6 +385,7 @@ pub fn evaluate_sequence(
                 true_count,
                 true_lengths: true_lengths.clone(),
                 fully_observable: record.fully_observable(),
+                least_motion_rad: record.least_revolute_motion_rad(),
                 p_true,
                 belief,
                 joint_errors,
@@ -488,6 +491,9 @@ pub struct SpecMetrics {
     pub observable_fraction: Option<f64>,
     /// `observable_fraction − link_count_accuracy`.
     pub accuracy_gap_to_observable: Option<f64>,
+    /// Accuracy on the fully observable sequences by how far their least-moved revolute
+    /// joint moved ([`MOTION_BINS_DEG`]): a joint that never turns shows only its shape.
+    pub observable_accuracy_by_least_motion: Vec<MotionBin>,
 }
 
 /// Computes a spec's metrics from its outcomes.
@@ -565,7 +571,51 @@ pub fn spec_metrics(outcomes: &[SequenceOutcome], min_links: u32, max_links: u32
         observable_accuracy: accuracy(&obs_pred, &obs_truth),
         observable_fraction,
         accuracy_gap_to_observable: observable_fraction.zip(link_count_accuracy).map(|(o, a)| o - a),
+        observable_accuracy_by_least_motion: accuracy_by_least_motion(outcomes),
     }
+}
+
+/// Edges of the least-motion bins, degrees; the last bin is open above.
+pub const MOTION_BINS_DEG: [f64; 5] = [0.0, 5.0, 15.0, 45.0, 90.0];
+
+/// Accuracy over the sequences whose least-moved joint moved within one range.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct MotionBin {
+    /// Lower edge, degrees (inclusive).
+    pub from_deg: f64,
+    /// Upper edge, degrees (exclusive); `null` for the open last bin.
+    pub to_deg: Option<f64>,
+    /// Sequences in the bin.
+    pub sequences: usize,
+    /// Fraction of them whose final MAP count is the true count; `null` when empty.
+    pub accuracy: Option<f64>,
+}
+
+/// Accuracy of the fully observable outcomes binned by [`MOTION_BINS_DEG`] (sequences
+/// without a revolute joint are left out).
+pub fn accuracy_by_least_motion(outcomes: &[SequenceOutcome]) -> Vec<MotionBin> {
+    let edges = MOTION_BINS_DEG;
+    (0..edges.len())
+        .map(|i| {
+            let (lo, hi) = (edges[i], edges.get(i + 1).copied());
+            let (pred, truth): (Vec<u32>, Vec<u32>) = outcomes
+                .iter()
+                .filter(|o| o.fully_observable)
+                .filter(|o| {
+                    o.least_motion_rad
+                        .map(f64::to_degrees)
+                        .is_some_and(|d| d >= lo && hi.is_none_or(|h| d < h))
+                })
+                .map(|o| (o.map_count(), o.true_count))
+                .unzip();
+            MotionBin {
+                from_deg: lo,
+                to_deg: hi,
+                sequences: truth.len(),
+                accuracy: metrics::accuracy(&pred, &truth),
+            }
+        })
+        .collect()
 }
 
 /// A finished evaluation.
@@ -750,6 +800,24 @@ impl EvalReport {
                 .map(|(n, a)| format!("{n}: {:.1}% of {}", 100.0 * a, m.per_count_sequences[n]))
                 .collect();
             out += &format!("\n{name} per count: {}", per.join(", "));
+            let by_motion: Vec<String> = m
+                .observable_accuracy_by_least_motion
+                .iter()
+                .filter(|b| b.sequences > 0)
+                .map(|b| {
+                    let range = match b.to_deg {
+                        Some(h) => format!("{}–{}°", b.from_deg, h),
+                        None => format!("≥ {}°", b.from_deg),
+                    };
+                    format!("{range}: {} of {}", cell(b.accuracy, 100.0, 1), b.sequences)
+                })
+                .collect();
+            if !by_motion.is_empty() {
+                out += &format!(
+                    "\n{name} on observable, by the least-moved joint's range: {} (%)",
+                    by_motion.join(", ")
+                );
+            }
             if let (Some(e), Some(f)) = (m.ece, m.ece_floor) {
                 out += &format!(
                     "\n{name} ECE {e:.3}; a perfectly calibrated belief would show {f:.3} on {} sequences",
@@ -835,7 +903,7 @@ mod tests {
 
     #[test]
     fn spec_metrics_on_hand_made_outcomes() {
-        let outcome = |n: u32, belief_n: u32, p_true: Vec<f64>, observable: bool| {
+        let outcome = |n: u32, belief_n: u32, p_true: Vec<f64>, observable: bool, motion_deg: f64| {
             let mut b = Belief::uniform(0, 2, 4);
             for (i, p) in b.posterior.iter_mut().enumerate() {
                 *p = if 2 + i as u32 == belief_n { 0.8 } else { 0.1 };
@@ -852,16 +920,29 @@ mod tests {
                 true_count: n,
                 true_lengths: vec![0.4; n as usize],
                 fully_observable: observable,
+                least_motion_rad: Some(motion_deg.to_radians()),
                 p_true,
                 belief: b,
                 joint_errors: Vec::new(),
             }
         };
         let o = vec![
-            outcome(3, 3, vec![0.5, 0.96], true),
-            outcome(3, 4, vec![0.1, 0.2], false),
+            outcome(3, 3, vec![0.5, 0.96], true, 20.0),
+            outcome(3, 4, vec![0.1, 0.2], false, 20.0),
+            outcome(4, 3, vec![0.1, 0.2], true, 2.0),
+            outcome(4, 4, vec![0.1, 0.9], true, 100.0),
+            outcome(2, 2, vec![0.1, 0.9], true, 90.0),
         ];
-        let m = spec_metrics(&o, 2, 4);
+        let bins = spec_metrics(&o, 2, 4).observable_accuracy_by_least_motion;
+        let by_bin: Vec<(usize, Option<f64>)> = bins.iter().map(|b| (b.sequences, b.accuracy)).collect();
+        // The unobservable sequence is left out; 90° opens the last bin.
+        assert_eq!(
+            by_bin,
+            vec![(1, Some(0.0)), (0, None), (1, Some(1.0)), (0, None), (2, Some(1.0))]
+        );
+        assert_eq!((bins[4].from_deg, bins[4].to_deg), (90.0, None));
+        let o = &o[..2];
+        let m = spec_metrics(o, 2, 4);
         assert_eq!(m.link_count_accuracy, Some(0.5));
         assert_eq!(m.observable_accuracy, Some(1.0));
         assert_eq!(m.observable_fraction, Some(0.5));
