@@ -103,18 +103,21 @@ impl Belief {
                 // Finite evidence that overflows once weighted says nothing either.
                 Some(w * ll).filter(|x| x.is_finite())
             }));
-            let said: Vec<f64> = terms.iter().flatten().copied().collect();
-            let top = said.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-            if !said.is_empty() && top == f64::NEG_INFINITY {
+            // Folded over the reused `terms` buffer: this runs every frame.
+            let said = terms.iter().flatten();
+            let (n_said, top) = said
+                .clone()
+                .fold((0usize, f64::NEG_INFINITY), |(n, m), &x| (n + 1, m.max(x)));
+            if n_said > 0 && top == f64::NEG_INFINITY {
                 continue;
             }
             // A count it says nothing about takes its average likelihood over the counts it
             // does speak to (log-mean-exp): neutral, where 0 would be the best score of a
             // normalised likelihood and so favour the count it could not score.
-            let neutral = if said.is_empty() {
+            let neutral = if n_said == 0 {
                 0.0
             } else {
-                top + (said.iter().map(|x| (x - top).exp()).sum::<f64>() / said.len() as f64).ln()
+                top + (said.map(|x| (x - top).exp()).sum::<f64>() / n_said as f64).ln()
             };
             for (lp, t) in log_post.iter_mut().zip(&terms) {
                 *lp += t.unwrap_or(neutral);
