@@ -111,6 +111,21 @@ pub struct GeometricConfig {
     pub false_onset_prior: [f64; 2],
     /// Prior probability that a joint moved at all while watched.
     pub joint_moved_prior: f64,
+    /// Prior probability that a joint bends too little to show corners (a per-frame bend
+    /// under `min_corner_deg`): such a joint is told by a bump in the mean bend instead.
+    pub small_bend_share: f64,
+    /// Cells seen in fewer frames than this have no mean bend.
+    pub bend_min_frames: u32,
+    /// Half-width of the arc around a cell searched for its mean-bend peak, metres.
+    pub bend_peak_m: f64,
+    /// Arc distances `[from, to]` either side of a cell over which the background mean
+    /// bend is taken, metres: past the bump a joint's own bend makes (`window_m`).
+    pub bend_side_m: [f64; 2],
+    /// Bump heights (peak mean bend less the higher side's mean) `[low, high]`, degrees,
+    /// between which the log-likelihood ratio of "a joint here" rises linearly...
+    pub bend_contrast_deg: [f64; 2],
+    /// ...from the first to the second of these, holding each beyond its end.
+    pub bend_log_ratio: [f64; 2],
     /// Divides the log-likelihoods handed to the belief: calibrated on a held-out corpus so
     /// that stated confidence matches accuracy (see README, "Results").
     pub temperature: f64,
@@ -641,6 +656,32 @@ impl Config {
                 format!("geometric.{k} = {v:?}: both must be >= 1")
             })?;
         }
+        check(g.small_bend_share > 0.0 && g.small_bend_share < 1.0, || {
+            format!(
+                "geometric.small_bend_share = {}: must lie in (0, 1)",
+                g.small_bend_share
+            )
+        })?;
+        check(
+            g.bend_peak_m.is_finite()
+                && g.bend_peak_m >= 0.0
+                && g.bend_side_m.iter().all(|x| x.is_finite())
+                && g.bend_peak_m < g.bend_side_m[0]
+                && g.bend_side_m[0] < g.bend_side_m[1],
+            || {
+                format!(
+                    "geometric.bend_side_m = {:?}: must rise, and start past bend_peak_m = {}",
+                    g.bend_side_m, g.bend_peak_m
+                )
+            },
+        )?;
+        check(
+            g.bend_contrast_deg.iter().all(|x| x.is_finite()) && g.bend_contrast_deg[0] < g.bend_contrast_deg[1],
+            || format!("geometric.bend_contrast_deg = {:?}: must rise", g.bend_contrast_deg),
+        )?;
+        check(g.bend_log_ratio.iter().all(|x| x.is_finite()), || {
+            format!("geometric.bend_log_ratio = {:?}: must be finite", g.bend_log_ratio)
+        })?;
         check(g.joint_moved_prior > 0.0 && g.joint_moved_prior < 1.0, || {
             format!(
                 "geometric.joint_moved_prior = {}: must lie in (0, 1)",

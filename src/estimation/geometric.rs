@@ -89,6 +89,10 @@ struct Cells {
     corners: Vec<u32>,
     /// Frames whose motion began (proximal part still, distal part moving) in this cell.
     onsets: Vec<u32>,
+    /// Sum of the per-frame bends (radians) of the centre-curve bins in this cell...
+    bend_sum: Vec<f64>,
+    /// ...and how many bins, over all frames, make it up.
+    bend_bins: Vec<u32>,
 }
 
 /// Training-free chain estimator (see the module docs).
@@ -213,6 +217,8 @@ impl GeometricEstimator {
             self.cells.visible.resize(n, 0);
             self.cells.corners.resize(n, 0);
             self.cells.onsets.resize(n, 0);
+            self.cells.bend_sum.resize(n, 0.0);
+            self.cells.bend_bins.resize(n, 0);
         }
     }
 
@@ -237,6 +243,9 @@ impl GeometricEstimator {
         let (ln_moved, ln_still) = (moved.ln(), (1.0 - moved).ln());
         let m = self.onset_frames;
         let e = &self.evidence;
+        let bump = self.bend_contrast();
+        let q = self.cfg.small_bend_share;
+        let (ln_shows, ln_small) = ((1.0 - q).ln(), q.ln());
         let mut excess = Vec::with_capacity(rate.len());
         let ratios = self
             .cells
@@ -254,7 +263,13 @@ impl GeometricEstimator {
                 let joint = e.joint.at(c, v);
                 let none = e.none.at(c, v);
                 excess.push((e.spill.at(c, v) - none).max(0.0));
-                let corner = if spill { (joint - none).min(0.0) } else { joint - none };
+                // A joint either shows corners or bends too little to (then its corners
+                // are as rare as a straight link's, and the mean-bend bump tells it).
+                let corner = if spill {
+                    (joint - none).min(0.0)
+                } else {
+                    log_add(ln_shows + joint, ln_small + none + self.bend_log_ratio(bump[i])) - none
+                };
                 // Motion onsets: a joint that moved starts motion in a share of the frames
                 // with an onset; one that never moved looks like no joint. So "a joint here"
                 // is a mixture, and a cell without onsets costs a joint little.
@@ -266,6 +281,67 @@ impl GeometricEstimator {
             })
             .collect();
         (ratios, excess)
+    }
+
+    /// Per cell, how far its mean per-frame bend rises over the stretches either side
+    /// (degrees): the peak within `bend_peak_m` less the higher of the two sides' means
+    /// over `bend_side_m`. NaN where the cell or either side was not seen often enough.
+    fn bend_contrast(&self) -> Vec<f64> {
+        let cells = &self.cells;
+        let n = cells.visible.len();
+        let min = self.cfg.bend_min_frames.max(1);
+        let mean: Vec<f64> = cells
+            .bend_sum
+            .iter()
+            .zip(&cells.bend_bins)
+            .map(|(&s, &k)| if k >= min { s / k as f64 } else { f64::NAN })
+            .collect();
+        let to_cells = |m: f64| (m / self.cfg.bin_m).round() as usize;
+        let (peak, near, far) = (
+            to_cells(self.cfg.bend_peak_m),
+            to_cells(self.cfg.bend_side_m[0]),
+            to_cells(self.cfg.bend_side_m[1]),
+        );
+        // A side needs this many cells with a mean to count.
+        const MIN_SIDE_CELLS: usize = 3;
+        let side = |c: usize, up: bool| -> Option<f64> {
+            let (mut sum, mut k) = (0.0, 0usize);
+            for d in near..=far {
+                let i = if up { c + d } else { c.checked_sub(d)? };
+                if i >= n {
+                    break;
+                }
+                if mean[i].is_finite() {
+                    sum += mean[i];
+                    k += 1;
+                }
+            }
+            (k >= MIN_SIDE_CELLS).then(|| sum / k as f64)
+        };
+        (0..n)
+            .map(|c| {
+                let top = mean[c.saturating_sub(peak)..(c + peak + 1).min(n)]
+                    .iter()
+                    .copied()
+                    .filter(|x| x.is_finite())
+                    .fold(f64::NEG_INFINITY, f64::max);
+                match (top.is_finite(), side(c, false), side(c, true)) {
+                    (true, Some(a), Some(b)) => (top - a.max(b)).to_degrees(),
+                    _ => f64::NAN,
+                }
+            })
+            .collect()
+    }
+
+    /// Log-likelihood ratio of a mean-bend bump of `contrast` degrees under "a joint that
+    /// bends too little for corners" against "no joint": 0 (no evidence) for NaN.
+    fn bend_log_ratio(&self, contrast: f64) -> f64 {
+        if contrast.is_nan() {
+            return 0.0;
+        }
+        let ([a0, a1], [lo, hi]) = (self.cfg.bend_contrast_deg, self.cfg.bend_log_ratio);
+        let t = ((contrast - a0) / (a1 - a0)).clamp(0.0, 1.0);
+        lo + (hi - lo) * t
     }
 
     /// Log marginal likelihood per joint count 0..=k_max over placements in `cells`
@@ -554,6 +630,13 @@ impl GeometricEstimator {
                 self.cells.corners[c] += 1;
             }
         }
+        for &(s, bend) in &ev.bends {
+            let c = self.cell_of(s);
+            if c < cells {
+                self.cells.bend_sum[c] += bend;
+                self.cells.bend_bins[c] += 1;
+            }
+        }
         let lag = self.cfg.motion_lag_frames;
         if self.recent.len() >= lag
             && let Some(s0) = self
@@ -588,6 +671,9 @@ struct FrameEvidence {
     contacts: Vec<V>,
     /// The centre curve: (arc length, centre) per filled bin, base to tip.
     curve: Vec<(f64, V)>,
+    /// The curve's bend (arc length, radians: between its chords over `window_m` before and
+    /// after) at every filled bin with that much curve on both sides.
+    bends: Vec<(f64, f64)>,
 }
 
 impl FrameEvidence {
@@ -869,6 +955,30 @@ fn fit_frame(
         .collect();
     let evidence_corners: Vec<f64> = corners.iter().zip(&folded).filter(|x| !x.1).map(|x| *x.0).collect();
     let poly_max = poly_arc[poly_arc.len() - 1];
+    // The bend at every bin, for the mean-bend record of joints too straight for corners.
+    // Chords as `chord` takes them (the mean of each end third), from prefix sums.
+    let mut prefix = Vec::with_capacity(valid.len() + 1);
+    prefix.push(V::zeros());
+    for i in 0..valid.len() {
+        let next = prefix[i] + c_at(i);
+        prefix.push(next);
+    }
+    let fast_chord = |a: usize, b: usize| -> Option<V> {
+        let t = ((b - a + 1) / 3).max(1);
+        let d = (prefix[b + 1] - prefix[b + 1 - t]) - (prefix[a + t] - prefix[a]);
+        (d.norm() > 1e-9).then(|| d.normalize())
+    };
+    let bends: Vec<(f64, f64)> = (0..valid.len())
+        .filter_map(|w| {
+            let a = valid.partition_point(|&k| k + min_len <= valid[w]).checked_sub(1)?;
+            let b = valid.partition_point(|&k| k < valid[w] + min_len);
+            if b >= valid.len() {
+                return None;
+            }
+            let (x, y) = (fast_chord(a, w)?, fast_chord(w, b)?);
+            Some((bin_arc(valid[w]), x.angle(&y)))
+        })
+        .collect();
     // Spans where a corner could have shown: runs of filled bins, less min_len at each end.
     let max_gap = ((cfg.max_gap_m / bin).round() as usize).max(1);
     let mut spans = Vec::new();
@@ -967,6 +1077,7 @@ fn fit_frame(
                 .iter()
                 .filter_map(|&k| centres[k].map(|c| (bin_arc(k), c)))
                 .collect(),
+            bends,
         },
     ))
 }
@@ -1768,6 +1879,50 @@ mod tests {
     }
 
     #[test]
+    fn a_joint_too_straight_for_corners_is_found_by_its_mean_bend() {
+        let support = Plane {
+            normal: [0.0, 0.0, 1.0],
+            offset: 0.0,
+        };
+        let arm = bent_arm_seen_from_the_side(8.0);
+        // Count 1 or 2 links from 40 frames of the arm bent by 8°, below the 15° a corner
+        // needs; `share` is the prior share of joints that bend too little for corners.
+        let count = |share: f64| {
+            let cfg = GeometricConfig {
+                small_bend_share: share,
+                ..GeometricConfig::default()
+            };
+            let mut g = GeometricEstimator::new(cfg.clone(), [1, 2]);
+            for k in 0..40 {
+                let fit = fit_frame(&cfg, k, &arm, support, None);
+                if let Some((_, ev)) = &fit {
+                    assert!(ev.corners.is_empty(), "an 8° bend shows no corner: {:?}", ev.corners);
+                }
+                g.fold(fit);
+            }
+            let peak = g
+                .bend_contrast()
+                .iter()
+                .enumerate()
+                .filter(|x| x.1.is_finite())
+                .max_by(|a, b| a.1.total_cmp(b.1))
+                .map(|(c, &a)| ((c as f64 + 0.5) * cfg.bin_m, a));
+            let ll = g.estimate().log_likelihood;
+            (if ll[1] > ll[0] { 2 } else { 1 }, peak)
+        };
+        let (links, peak) = count(GeometricConfig::default().small_bend_share);
+        let (s, contrast) = peak.unwrap_or_default();
+        // The curve cuts the bend a little, so its arc reads short of the joint's 0.5 m.
+        assert!(
+            (s - 0.5).abs() < 0.06 && contrast > 4.0,
+            "bump {contrast:.1}° at {s:.2} m"
+        );
+        assert_eq!(links, 2, "the bump is a joint");
+        // With no room for such joints, the corner record alone sees one straight link.
+        assert_eq!(count(1e-12).0, 1);
+    }
+
+    #[test]
     fn the_corner_a_sharp_fold_adds_before_its_joint_counts_for_nothing() {
         let support = Plane {
             normal: [0.0, 0.0, 1.0],
@@ -2021,6 +2176,7 @@ mod tests {
                 corners: Vec::new(),
                 contacts: Vec::new(),
                 curve,
+                bends: Vec::new(),
             };
             let fit = FrameFit {
                 index: k,
