@@ -14,7 +14,9 @@
 //! both Beta-Binomials (a joint shows a corner in most frames it is seen in, a stretch of
 //! straight link in few, and neither rate is known), and the marginal likelihood of `n - 1` joints sums over every placement that
 //! keeps joints `min_joint_spacing_m` apart, under a uniform prior over placements. With
-//! no evidence every ratio is 1 and the posterior stays uniform.
+//! no evidence every ratio is 1 and the posterior stays uniform. Two more cues enter each
+//! cell's ratio as mixtures: motion onsets (a joint that moved starts motion there) and a
+//! bump in the mean per-frame bend (a joint that bends too little to show corners).
 
 use std::collections::BinaryHeap;
 
