@@ -114,8 +114,9 @@ pub struct GeometricConfig {
     /// Prior probability that a joint bends too little to show corners (a per-frame bend
     /// under `min_corner_deg`): such a joint is told by a bump in the mean bend instead.
     pub small_bend_share: f64,
-    /// Cells seen in fewer frames than this have no mean bend.
-    pub bend_min_frames: u32,
+    /// Cells whose mean bend would rest on fewer curve bins than this, over all frames
+    /// (a cell takes one or two bins a frame), have none.
+    pub bend_min_bins: u32,
     /// Half-width of the arc around a cell searched for its mean-bend peak, metres.
     pub bend_peak_m: f64,
     /// Arc distances `[from, to]` either side of a cell over which the background mean

@@ -291,7 +291,7 @@ impl GeometricEstimator {
     fn bend_contrast(&self) -> Vec<f64> {
         let cells = &self.cells;
         let n = cells.visible.len();
-        let min = self.cfg.bend_min_frames.max(1);
+        let min = self.cfg.bend_min_bins.max(1);
         let mean: Vec<f64> = cells
             .bend_sum
             .iter()
