@@ -856,7 +856,22 @@ fn fit_frame(
     }
     let c_at = |i: usize| centres[valid[i]].unwrap_or_default();
     // Direction of the centre curve from point a to point b (indices into `valid`).
-    let chord_between = |a: usize, b: usize| chord(&(a..=b).map(c_at).collect::<Vec<V>>());
+    // As `chord` takes it over points a..=b (the mean of each end third), from prefix sums:
+    // the corner tests and the per-bin bends below call it often.
+    let mut prefix = Vec::with_capacity(valid.len() + 1);
+    prefix.push(V::zeros());
+    for i in 0..valid.len() {
+        let next = prefix[i] + c_at(i);
+        prefix.push(next);
+    }
+    let chord_between = |a: usize, b: usize| -> Option<V> {
+        if b <= a {
+            return None;
+        }
+        let t = ((b - a + 1) / 3).max(1);
+        let d = (prefix[b + 1] - prefix[b + 1 - t]) - (prefix[a + t] - prefix[a]);
+        (d.norm() > 1e-9).then(|| d.normalize())
+    };
     let min_bend = cfg.min_corner_deg.to_radians();
     let min_len = ((cfg.window_m / bin).round() as usize).max(2);
     let spacing = ((cfg.min_joint_spacing_m / bin).round() as usize).max(1);
@@ -958,18 +973,6 @@ fn fit_frame(
     let evidence_corners: Vec<f64> = corners.iter().zip(&folded).filter(|x| !x.1).map(|x| *x.0).collect();
     let poly_max = poly_arc[poly_arc.len() - 1];
     // The bend at every bin, for the mean-bend record of joints too straight for corners.
-    // Chords as `chord` takes them (the mean of each end third), from prefix sums.
-    let mut prefix = Vec::with_capacity(valid.len() + 1);
-    prefix.push(V::zeros());
-    for i in 0..valid.len() {
-        let next = prefix[i] + c_at(i);
-        prefix.push(next);
-    }
-    let fast_chord = |a: usize, b: usize| -> Option<V> {
-        let t = ((b - a + 1) / 3).max(1);
-        let d = (prefix[b + 1] - prefix[b + 1 - t]) - (prefix[a + t] - prefix[a]);
-        (d.norm() > 1e-9).then(|| d.normalize())
-    };
     let bends: Vec<(f64, f64)> = (0..valid.len())
         .filter_map(|w| {
             let a = valid.partition_point(|&k| k + min_len <= valid[w]).checked_sub(1)?;
@@ -977,7 +980,7 @@ fn fit_frame(
             if b >= valid.len() {
                 return None;
             }
-            let (x, y) = (fast_chord(a, w)?, fast_chord(w, b)?);
+            let (x, y) = (chord_between(a, w)?, chord_between(w, b)?);
             Some((bin_arc(valid[w]), x.angle(&y)))
         })
         .collect();
