@@ -83,6 +83,10 @@ pub struct GeometricConfig {
     pub spill_ratio: f64,
     /// Reach of the spill-over test, in units of `min_joint_spacing_m`.
     pub spill_reach: f64,
+    /// A stronger cell overshadows a weaker one only if the corner rate between them stays
+    /// at or above this fraction of the weaker's: a dip between two peaks parts two joints
+    /// (a short link). 0 turns the exemption off.
+    pub spill_dip: f64,
     /// Beta prior (a, b) over how often a stretch next to a joint (within the spill reach)
     /// shows a corner that belongs to that joint: two joints that close are credited only
     /// the corners such spill-over would not explain.
@@ -710,6 +714,9 @@ impl Config {
         check((0.0..=1.0).contains(&g.spill_ratio), || {
             format!("geometric.spill_ratio = {}: must lie in [0, 1]", g.spill_ratio)
         })?;
+        check((0.0..1.0).contains(&g.spill_dip), || {
+            format!("geometric.spill_dip = {}: must lie in [0, 1)", g.spill_dip)
+        })?;
         check(g.smooth_m.is_finite() && g.smooth_m >= 0.0, || {
             format!("geometric.smooth_m = {}: must be >= 0", g.smooth_m)
         })?;
@@ -767,6 +774,8 @@ mod tests {
                 "geometric.failure_share",
             ),
             ("failure_share = 0.02", "failure_share = nan", "geometric.failure_share"),
+            ("spill_dip = 0.2", "spill_dip = 1.0", "geometric.spill_dip"),
+            ("spill_dip = 0.2", "spill_dip = -0.2", "geometric.spill_dip"),
         ] {
             assert!(DEFAULT_TOML.contains(from), "{from}");
             let e = Config::from_toml_str(&DEFAULT_TOML.replace(from, to))

@@ -256,10 +256,7 @@ impl GeometricEstimator {
             .zip(&self.cells.corners)
             .enumerate()
             .map(|(i, (&v, &c))| {
-                let lo = i.saturating_sub(reach);
-                let hi = (i + reach).min(rate.len() - 1);
-                let peak = rate[lo..=hi].iter().copied().fold(0.0, f64::max);
-                let spill = rate[i] < self.cfg.spill_ratio * peak;
+                let spill = self.overshadowed(&rate, i, reach);
                 let c = c.min(v);
                 // Beta(a, b) over the joint's corner rate, against the false-corner rate.
                 let joint = e.joint.at(c, v);
@@ -283,6 +280,27 @@ impl GeometricEstimator {
             })
             .collect();
         (ratios, excess)
+    }
+
+    /// Whether cell `i` is spill-over: a cell within `reach` has a corner rate it falls
+    /// below `spill_ratio` of, and the rate between the two never dips under `spill_dip`
+    /// of cell `i`'s own (a dip parts two joints, a rounded bend's corners run on).
+    fn overshadowed(&self, rate: &[f64], i: usize, reach: usize) -> bool {
+        let (own, ratio) = (rate[i], self.cfg.spill_ratio);
+        let floor = self.cfg.spill_dip * own;
+        let side = |cells: &mut dyn Iterator<Item = usize>| {
+            // Lowest rate strictly between cell i and the one looked at.
+            let mut low = f64::INFINITY;
+            for j in cells {
+                if own < ratio * rate[j] && low >= floor {
+                    return true;
+                }
+                low = low.min(rate[j]);
+            }
+            false
+        };
+        let hi = (i + reach).min(rate.len() - 1);
+        side(&mut (i.saturating_sub(reach)..i).rev()) || side(&mut (i + 1..=hi))
     }
 
     /// Per cell, how far its mean per-frame bend rises over the stretches either side
@@ -2234,6 +2252,35 @@ mod tests {
         // cluster reads as two joints, which is what the pair term is for.
         let off = GeometricConfig::default().false_corner_prior;
         assert_eq!(joints(off, &broad).0, 2);
+    }
+
+    #[test]
+    fn a_dip_between_two_peaks_parts_them_where_a_shoulder_stays_spill_over() {
+        let spilled = |dip: f64, rate: &[f64], i: usize| {
+            let cfg = GeometricConfig {
+                spill_dip: dip,
+                ..GeometricConfig::default()
+            };
+            GeometricEstimator::new(cfg, [2, 6]).overshadowed(rate, i, 13)
+        };
+        // A short link: a weaker joint 8 cells from a stronger one, no corners between.
+        let mut parted = vec![0.0; 30];
+        parted[10] = 0.9;
+        parted[18] = 0.5;
+        // A rounded bend: the same two rates, joined by a run of corners.
+        let mut shoulder = parted.clone();
+        shoulder[11..18].fill(0.3);
+        assert!(!spilled(0.2, &parted, 18), "a dip parts them");
+        assert!(spilled(0.2, &shoulder, 18), "corners run on from the stronger cell");
+        // Without the exemption the weaker cell is spill-over either way, and the
+        // stronger one never is.
+        assert!(spilled(0.0, &parted, 18));
+        assert!(!spilled(0.2, &parted, 10) && !spilled(0.0, &shoulder, 10));
+        // Out of reach, nothing overshadows.
+        let mut far = vec![0.0; 40];
+        far[5] = 0.9;
+        far[25] = 0.5;
+        assert!(!spilled(0.0, &far, 25));
     }
 
     #[test]
