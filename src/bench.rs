@@ -411,18 +411,21 @@ impl PerceptionBench {
     }
 }
 
-/// Per-frame cost of the geometric estimator and the belief update, one core.
+/// Per-frame cost of an estimator spec (its parts' `observe` and `estimate`) and the
+/// belief update, one core.
 #[derive(Debug, Clone, Serialize)]
 pub struct EstimateBench {
+    /// The spec timed (`morph eval --estimators` syntax).
+    pub estimators: String,
     /// Frames timed.
     pub frames: usize,
     /// Mean arm points per frame.
     pub points_mean: f64,
-    /// `GeometricEstimator::observe` + `estimate` + `Belief::fuse`, median, ms.
+    /// Every part's `observe` + `estimate`, then `Belief::fuse`, median, ms.
     pub frame_ms_median: f64,
     /// Same, 90th percentile, ms.
     pub frame_ms_p90: f64,
-    /// `observe` alone (the per-frame fit), median, ms.
+    /// Every part's `observe` alone (the per-frame fit), median, ms.
     pub observe_ms_median: f64,
     /// `Belief::fuse` alone, median, µs.
     pub fuse_us_median: f64,
@@ -432,9 +435,10 @@ impl EstimateBench {
     /// Human-readable table.
     pub fn table(&self) -> String {
         format!(
-            "geometric estimator + belief, {} frames of one arm ({:.0} points each on average), 1 core\n\
+            "{} + belief, {} frames of one arm ({:.0} points each on average), 1 core\n\
              frame (observe + estimate + fuse): median {:.3} ms, p90 {:.3} ms\n\
              observe alone: median {:.3} ms; belief fuse alone: median {:.1} µs\n",
+            self.estimators,
             self.frames,
             self.points_mean,
             self.frame_ms_median,
@@ -445,53 +449,70 @@ impl EstimateBench {
     }
 }
 
-/// Times the geometric estimator and the belief over `frames` frames of seeded sequences
-/// (100 frames each, paper motion, the embedded default configuration); rendering is not timed.
-pub fn run_estimate(frames: usize) -> Result<EstimateBench> {
+/// Times the estimator spec `estimators` (as `morph eval --estimators` takes one; learned
+/// parts load from `models`, else `models/`) and the belief over `frames` frames of seeded
+/// sequences (100 frames each, paper motion, the embedded default configuration).
+/// Rendering and the k-means skeleton the learned parts read (perception's work) are not
+/// timed.
+pub fn run_estimate(frames: usize, estimators: &str, models: Option<&Path>) -> Result<EstimateBench> {
     use crate::belief::Belief;
-    use crate::estimation::geometric::GeometricEstimator;
-    use crate::estimation::{ArmFrame, Estimator};
+    use crate::estimation::ArmFrame;
 
     let cfg = Config::default();
     let [lo, hi] = cfg.chain.link_count;
+    let spec = crate::eval::estimator_specs(&[estimators.to_string()], models, &cfg)?
+        .pop()
+        .ok_or_else(|| Error::Config(format!("no estimator in {estimators:?}")))?;
     let (mut frame_ms, mut fuse_us) = (Vec::with_capacity(frames), Vec::with_capacity(frames));
     let mut observe_ms = Vec::with_capacity(frames);
     let mut points = 0usize;
     let mut seed = 0u64;
+    let mut skeletoniser = Skeletoniser::new(cfg.skeleton.clone());
     while frame_ms.len() < frames {
         let setup = SequenceSetup::draw(&cfg, seed, None, MotionKind::Paper)?;
         let support = crate::eval::support_plane(&setup.camera);
+        let base = (setup.camera.world_from_camera.inverse()
+            * nalgebra::Point3::from(setup.chain.base.translation.vector))
+        .coords
+        .cast::<f32>();
         let mut renderer = Renderer::new(setup.camera.intrinsics);
         let mut sim = SequenceSim::new(&cfg, setup, seed);
-        let mut est = GeometricEstimator::new(cfg.geometric.clone(), cfg.chain.link_count);
+        let mut parts: Vec<_> = spec.parts.iter().map(|(w, f)| (*w, f())).collect();
         let mut belief = Belief::uniform(1, lo as u32, hi as u32);
+        skeletoniser.reset();
         for f in 0..100 {
             if frame_ms.len() >= frames {
                 break;
             }
             let sf = sim.step(&mut renderer);
             let pts: Vec<[f32; 3]> = sf.frame.arm_points().collect();
+            let skeleton = skeletoniser.skeletonise(pts.iter().copied(), Some(base.into())).points;
             points += pts.len();
-            let t0 = Instant::now();
-            est.observe(&ArmFrame {
+            let frame = ArmFrame {
                 index: f,
                 time_s: f as f64 / cfg.camera.rate_hz,
                 points: &pts,
-                skeleton: &[],
+                skeleton: &skeleton,
                 support: Some(support),
-            });
+            };
+            let t0 = Instant::now();
+            for (_, e) in parts.iter_mut() {
+                e.observe(&frame);
+            }
             let to = Instant::now();
-            let e = est.estimate();
+            let estimates: Vec<_> = parts.iter().map(|(w, e)| (e.name(), *w, e.estimate())).collect();
             let t1 = Instant::now();
-            observe_ms.push((to - t0).as_secs_f64() * 1e3);
-            belief.fuse(f as f64 / cfg.camera.rate_hz, &[("geometric", 1.0, &e)]);
+            let refs: Vec<_> = estimates.iter().map(|(n, w, e)| (*n, *w, e)).collect();
+            belief.fuse(frame.time_s, &refs);
             let t2 = Instant::now();
+            observe_ms.push((to - t0).as_secs_f64() * 1e3);
             frame_ms.push((t2 - t0).as_secs_f64() * 1e3);
             fuse_us.push((t2 - t1).as_secs_f64() * 1e6);
         }
         seed += 1;
     }
     Ok(EstimateBench {
+        estimators: spec.name,
         frames,
         points_mean: points as f64 / frames.max(1) as f64,
         frame_ms_median: median(&mut frame_ms),

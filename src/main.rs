@@ -219,7 +219,7 @@ enum BenchCommand {
         #[arg(long)]
         quick: bool,
     },
-    /// Per-frame cost of the geometric estimator plus the belief update.
+    /// Per-frame cost of an estimator (the service's default unless told) plus the belief update.
     Estimate {
         /// Print one JSON object.
         #[arg(long)]
@@ -227,6 +227,13 @@ enum BenchCommand {
         /// Frames to measure.
         #[arg(long, default_value_t = 1000)]
         frames: usize,
+        /// The estimator spec to time, as `morph eval --estimators` takes one
+        /// [default: morph::eval::DEFAULT_ESTIMATOR].
+        #[arg(long)]
+        estimators: Option<String>,
+        /// Directory of trained models for learned estimators.
+        #[arg(long)]
+        models: Option<PathBuf>,
     },
     /// Perception speed and segmentation quality on simulated full scenes.
     Perception {
@@ -598,8 +605,14 @@ fn run(cli: Cli) -> Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
-        Command::Bench(BenchCommand::Estimate { json, frames }) => {
-            let bench = morph::bench::run_estimate(frames)?;
+        Command::Bench(BenchCommand::Estimate {
+            json,
+            frames,
+            estimators,
+            models,
+        }) => {
+            let spec = estimators.unwrap_or_else(|| morph::eval::DEFAULT_ESTIMATOR.to_string());
+            let bench = morph::bench::run_estimate(frames, &spec, models.as_deref())?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&bench)?);
             } else {

@@ -151,3 +151,21 @@ fn a_belief_round_trips_through_cbor_and_garbage_is_refused() {
     let err = Belief::from_cbor(&bad.to_cbor()).unwrap_err().to_string();
     assert!(err.contains("hypotheses"), "{err}");
 }
+
+#[test]
+fn the_estimate_bench_times_the_spec_it_is_given_and_names_a_bad_one() {
+    // Structure only: timings are for `morph bench estimate`, never asserted in a test.
+    let b = morph::bench::run_estimate(30, "geometric", None).unwrap();
+    assert_eq!((b.estimators.as_str(), b.frames), ("geometric", 30));
+    assert!(b.points_mean > 100.0, "{b:?}");
+    assert!(b.frame_ms_median.is_finite() && b.frame_ms_median > 0.0, "{b:?}");
+    // Each frame's observe is part of its whole, so the medians keep that order.
+    assert!(
+        b.observe_ms_median <= b.frame_ms_median && b.frame_ms_median <= b.frame_ms_p90,
+        "{b:?}"
+    );
+    let err = morph::bench::run_estimate(5, "geometric+nonsense", None)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("nonsense"), "{err}");
+}
