@@ -73,7 +73,7 @@ def main():
     for p, m in sorted(alone, key=lambda x: x[1][2])[: args.top]:
         print(row.format(*p, *m))
     print("fused (T, eps, weights a for geometric, b for pipeline):")
-    grid = itertools.product([3, 3.5, 4], [0, 0.02], [0.5, 0.6, 0.7, 0.8, 0.9, 1.0], [0.5, 0.6, 0.75, 0.9, 1.0])
+    grid = itertools.product([2.5, 3, 3.5, 4], [0, 0.02], [0.5, 0.6, 0.7, 0.8, 0.9, 1.0], [0.5, 0.6, 0.75, 0.9, 1.0])
     both = [(p, metrics(fused(geo, pipe, args.t0, *p), truth)) for p in grid]
     for p, m in sorted(both, key=lambda x: x[1][2])[: args.top]:
         print(row.format(*p, *m))

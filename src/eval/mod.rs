@@ -212,7 +212,7 @@ pub const DEFAULT_SPECS: &[&str] = &[GEOMETRIC, SKELETON_SPAN];
 /// part is calibrated alone; the weights, fitted on the calibration corpus of seed 7002,
 /// temper the two because they watch the same arm and their evidence overlaps.
 #[cfg(feature = "learned")]
-pub const DEFAULT_ESTIMATOR: &str = "geometric^0.8+pipeline^0.75";
+pub const DEFAULT_ESTIMATOR: &str = "geometric^0.9+pipeline^0.9";
 /// The estimator the service uses (no learned models in this build).
 #[cfg(not(feature = "learned"))]
 pub const DEFAULT_ESTIMATOR: &str = GEOMETRIC;
