@@ -164,6 +164,13 @@ fn the_estimate_bench_times_the_spec_it_is_given_and_names_a_bad_one() {
         b.observe_ms_median <= b.frame_ms_median && b.frame_ms_median <= b.frame_ms_p90,
         "{b:?}"
     );
+    // A fused spec with a weight, one part reading the k-means skeleton the bench makes.
+    let fused = morph::bench::run_estimate(10, "geometric^0.5+skeleton-span", None).unwrap();
+    assert_eq!(fused.estimators, "geometric^0.5+skeleton-span");
+    assert!(
+        fused.frame_ms_median.is_finite() && fused.fuse_us_median.is_finite(),
+        "{fused:?}"
+    );
     let err = morph::bench::run_estimate(5, "geometric+nonsense", None)
         .unwrap_err()
         .to_string();

@@ -226,9 +226,8 @@ impl GeometricEstimator {
 
     /// Log likelihood ratio of each cell: "a joint here" against "no joint here".
     ///
-    /// Corners scatter around a joint (rounded bends, folds), so a cell whose corner rate
-    /// is below half a stronger cell's within `min_joint_spacing_m` is spill-over
-    /// from that joint and may not host one of its own.
+    /// Corners scatter around a joint (rounded bends, folds), so a cell that `overshadowed`
+    /// names spill-over from a stronger cell's joint may not host one of its own.
     ///
     /// Also per cell: how much better its corners are explained as another joint's
     /// spill-over (`spill_corner_prior`) than as no joint at all, never below 0.
@@ -292,10 +291,14 @@ impl GeometricEstimator {
             // Lowest rate strictly between cell i and the one looked at.
             let mut low = f64::INFINITY;
             for j in cells {
-                if own < ratio * rate[j] && low >= floor {
+                if own < ratio * rate[j] {
                     return true;
                 }
                 low = low.min(rate[j]);
+                // Past a dip, no cell further out overshadows this one.
+                if low < floor {
+                    return false;
+                }
             }
             false
         };
@@ -2276,11 +2279,16 @@ mod tests {
         // stronger one never is.
         assert!(spilled(0.0, &parted, 18));
         assert!(!spilled(0.2, &parted, 10) && !spilled(0.0, &shoulder, 10));
-        // Out of reach, nothing overshadows.
-        let mut far = vec![0.0; 40];
-        far[5] = 0.9;
-        far[25] = 0.5;
-        assert!(!spilled(0.0, &far, 25));
+        // The reach (13 cells) holds on both sides, up to the ends of the record.
+        for (strong, weak, within) in [(12, 25, true), (11, 25, false), (38, 25, true), (39, 25, false)] {
+            let mut r = vec![0.0; 40];
+            (r[strong], r[weak]) = (0.9, 0.5);
+            assert_eq!(spilled(0.0, &r, weak), within, "strong {strong}, weak {weak}");
+        }
+        let mut ends = vec![0.0; 40];
+        (ends[0], ends[10], ends[39], ends[30]) = (0.5, 0.9, 0.5, 0.9);
+        assert!(spilled(0.0, &ends, 0) && spilled(0.0, &ends, 39));
+        assert!(!spilled(0.2, &ends, 0) && !spilled(0.2, &ends, 39));
     }
 
     #[test]
