@@ -471,10 +471,7 @@ pub fn run_estimate(frames: usize, estimators: &str, models: Option<&Path>) -> R
     while frame_ms.len() < frames {
         let setup = SequenceSetup::draw(&cfg, seed, None, MotionKind::Paper)?;
         let support = crate::eval::support_plane(&setup.camera);
-        let base = (setup.camera.world_from_camera.inverse()
-            * nalgebra::Point3::from(setup.chain.base.translation.vector))
-        .coords
-        .cast::<f32>();
+        let base = crate::eval::base_in_camera(&setup);
         let mut renderer = Renderer::new(setup.camera.intrinsics);
         let mut sim = SequenceSim::new(&cfg, setup, seed);
         let mut parts: Vec<_> = spec.parts.iter().map(|(w, f)| (*w, f())).collect();
@@ -486,7 +483,7 @@ pub fn run_estimate(frames: usize, estimators: &str, models: Option<&Path>) -> R
             }
             let sf = sim.step(&mut renderer);
             let pts: Vec<[f32; 3]> = sf.frame.arm_points().collect();
-            let skeleton = skeletoniser.skeletonise(pts.iter().copied(), Some(base.into())).points;
+            let skeleton = skeletoniser.skeletonise(pts.iter().copied(), Some(base)).points;
             points += pts.len();
             let frame = ArmFrame {
                 index: f,

@@ -112,9 +112,7 @@ impl Replayer {
         let setup = record.setup().map_err(|e| bad(0, e.to_string()))?;
         let cam_from_world = setup.camera.world_from_camera.inverse();
         let rot = cam_from_world.rotation;
-        let base = (cam_from_world * Point3::from(setup.chain.base.translation.vector))
-            .coords
-            .cast::<f32>();
+        let base = base_in_camera(&setup);
         let support = support_plane(&setup.camera);
         if setup.camera.intrinsics != *self.renderer.intrinsics() {
             self.renderer = Renderer::new(setup.camera.intrinsics);
@@ -141,10 +139,7 @@ impl Replayer {
                 ));
             }
             let points: Vec<P> = f.frame.arm_points().collect();
-            let skeleton = self
-                .skeletoniser
-                .skeletonise(points.iter().copied(), Some(base.into()))
-                .points;
+            let skeleton = self.skeletoniser.skeletonise(points.iter().copied(), Some(base)).points;
             let truth = FrameTruth {
                 vertices: f
                     .pose
@@ -188,6 +183,16 @@ pub struct EstimatorSpec {
 /// The estimators `eval` knows, by name. A name may fuse several with `+`, each with
 /// weight 1 or the tempering exponent written after a `^` (`geometric+pipeline^0.5`).
 pub const KNOWN_ESTIMATORS: &[&str] = &[GEOMETRIC, "holistic", "pipeline", SKELETON_SPAN];
+
+/// Where the chain's base stands in `setup`'s camera frame: the hint the skeletoniser
+/// orders its centroids from, as perception's tracking would give it.
+pub fn base_in_camera(setup: &crate::sim::SequenceSetup) -> P {
+    let cam_from_world = setup.camera.world_from_camera.inverse();
+    (cam_from_world * Point3::from(setup.chain.base.translation.vector))
+        .coords
+        .cast::<f32>()
+        .into()
+}
 
 /// The simulator's support plane (world z = 0) in `camera`'s optical frame, normal up:
 /// what perception's plane removal hands the estimators.
