@@ -3,6 +3,7 @@
 
 use std::path::Path;
 
+use super::activation::{sigmoid, tanh};
 use super::features::{INPUT_WIDTH, frame_features};
 use super::format::ModelFile;
 use super::{Arch, Calibration, ModelKind, NetShape};
@@ -36,7 +37,7 @@ pub struct StreamState {
 }
 
 /// `acc += x · w` for row-major `w [x.len() × acc.len()]`, skipping zero inputs (padding).
-#[inline]
+#[inline(always)]
 fn axpy_rows(acc: &mut [f32], x: &[f32], w: &[f32]) {
     let n = acc.len();
     for (k, &xv) in x.iter().enumerate() {
@@ -47,11 +48,6 @@ fn axpy_rows(acc: &mut [f32], x: &[f32], w: &[f32]) {
             }
         }
     }
-}
-
-#[inline]
-fn sigmoid(x: f32) -> f32 {
-    1.0 / (1.0 + (-x).exp())
 }
 
 impl StreamNet {
@@ -101,6 +97,26 @@ impl StreamNet {
 
     /// Folds one frame's features `x` into `state` and writes the head's output to `out`.
     pub fn step(&self, state: &mut StreamState, x: &[f32], out: &mut [f32]) {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU was just found to support AVX2, all that `step_avx2` enables.
+            unsafe { self.step_avx2(state, x, out) };
+            return;
+        }
+        self.step_portable(state, x, out);
+    }
+
+    /// [`Self::step`] compiled for AVX2: eight lanes where the portable build has four.
+    /// No fused multiply-add is enabled, so both builds round alike, bit for bit.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn step_avx2(&self, state: &mut StreamState, x: &[f32], out: &mut [f32]) {
+        self.step_portable(state, x, out);
+    }
+
+    /// The step itself, inlined into each build of [`Self::step`].
+    #[inline(always)]
+    fn step_portable(&self, state: &mut StreamState, x: &[f32], out: &mut [f32]) {
         let hd = self.shape.hidden;
         for (l, layer) in self.layers.iter().enumerate() {
             let (below, rest) = state.h.split_at_mut(l);
@@ -110,14 +126,14 @@ impl StreamNet {
             axpy_rows(g, input, &layer.w_ih);
             let h = &mut rest[0];
             axpy_rows(g, h, &layer.w_hh);
-            let c = &mut state.c[l];
-            for j in 0..hd {
-                let i = sigmoid(g[j]);
-                let f = sigmoid(g[hd + j]);
-                let gg = g[2 * hd + j].tanh();
-                let o = sigmoid(g[3 * hd + j]);
-                c[j] = f * c[j] + i * gg;
-                h[j] = o * c[j].tanh();
+            // Gates i, f, g, o, each a contiguous run: one branch-free loop over the units.
+            let (gi, gfo) = g.split_at(hd);
+            let (gf, ggo) = gfo.split_at(hd);
+            let (gg, go) = ggo.split_at(hd);
+            let units = gi.iter().zip(gf).zip(gg).zip(go);
+            for ((((&i, &f), &g), &o), (c, h)) in units.zip(state.c[l].iter_mut().zip(h.iter_mut())) {
+                *c = sigmoid(f) * *c + sigmoid(i) * tanh(g);
+                *h = sigmoid(o) * tanh(*c);
             }
         }
         out.copy_from_slice(&self.b_out);
@@ -285,5 +301,53 @@ impl Estimator for LearnedEstimator {
             *out = net.initial_output();
         }
         self.frames = 0;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Draw;
+
+    /// The AVX2 build of a step and the portable one give the same bits: the service's
+    /// outputs do not depend on which CPU runs it. (Checks nothing where AVX2 is absent.)
+    #[test]
+    fn the_avx2_step_and_the_portable_step_agree_bit_for_bit() {
+        // A hidden width that is not a multiple of eight exercises the loops' tails.
+        let shape = NetShape {
+            input: 13,
+            hidden: 21,
+            layers: 3,
+            outputs: 4,
+        };
+        let mut rng = crate::rng::stream(7, 0);
+        let w: Vec<f32> = (0..shape.param_count())
+            .map(|_| rng.uniform(-0.6, 0.6) as f32)
+            .collect();
+        let net = StreamNet::from_flat(shape, &w);
+        let (mut fast, mut plain) = (net.state(), net.state());
+        let (mut out_fast, mut out_plain) = (vec![0.0; 4], vec![0.0; 4]);
+        for f in 0..40 {
+            // Some zero inputs, as padding gives, take the skip.
+            let x: Vec<f32> = (0..13)
+                .map(|i| {
+                    if (i + f) % 5 == 0 {
+                        0.0
+                    } else {
+                        rng.uniform(-2.0, 2.0) as f32
+                    }
+                })
+                .collect();
+            net.step(&mut fast, &x, &mut out_fast);
+            net.step_portable(&mut plain, &x, &mut out_plain);
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&out_fast), bits(&out_plain), "frame {f}");
+            for l in 0..3 {
+                assert_eq!(bits(&fast.h[l]), bits(&plain.h[l]), "frame {f} layer {l} h");
+                assert_eq!(bits(&fast.c[l]), bits(&plain.c[l]), "frame {f} layer {l} c");
+            }
+        }
+        // The outputs moved: the comparison was not of two idle states.
+        assert!(out_plain.iter().zip(net.initial_output()).any(|(a, b)| a != &b));
     }
 }

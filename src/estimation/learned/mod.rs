@@ -17,6 +17,7 @@
 //! trained only on sequences of that count). Lengths are metres throughout.
 #![cfg(feature = "learned")]
 
+mod activation;
 pub mod bench;
 pub mod bptt;
 pub mod features;
