@@ -419,6 +419,10 @@ pub struct EstimateBench {
     pub estimators: String,
     /// Frames timed.
     pub frames: usize,
+    /// Frames per watched sequence.
+    pub sequence_frames: usize,
+    /// Sequences watched (each a fresh estimator and belief).
+    pub sequences: usize,
     /// Mean arm points per frame.
     pub points_mean: f64,
     /// Every part's `observe` + `estimate`, then `Belief::fuse`, median, ms.
@@ -435,11 +439,12 @@ impl EstimateBench {
     /// Human-readable table.
     pub fn table(&self) -> String {
         format!(
-            "{} + belief, {} frames of one arm ({:.0} points each on average), 1 core\n\
+            "{} + belief, {} frames of one arm in sequences of {} ({:.0} points each on average), 1 core\n\
              frame (observe + estimate + fuse): median {:.3} ms, p90 {:.3} ms\n\
              observe alone: median {:.3} ms; belief fuse alone: median {:.1} µs\n",
             self.estimators,
             self.frames,
+            self.sequence_frames,
             self.points_mean,
             self.frame_ms_median,
             self.frame_ms_p90,
@@ -451,10 +456,15 @@ impl EstimateBench {
 
 /// Times the estimator spec `estimators` (as `morph eval --estimators` takes one; learned
 /// parts load from `models`, else `models/`) and the belief over `frames` frames of seeded
-/// sequences (100 frames each, paper motion, the embedded default configuration).
+/// sequences (`sequence_frames` frames each, paper motion, the embedded default configuration).
 /// Rendering and the k-means skeleton the learned parts read (perception's work) are not
 /// timed.
-pub fn run_estimate(frames: usize, estimators: &str, models: Option<&Path>) -> Result<EstimateBench> {
+pub fn run_estimate(
+    frames: usize,
+    sequence_frames: usize,
+    estimators: &str,
+    models: Option<&Path>,
+) -> Result<EstimateBench> {
     use crate::belief::Belief;
     use crate::estimation::ArmFrame;
 
@@ -477,7 +487,7 @@ pub fn run_estimate(frames: usize, estimators: &str, models: Option<&Path>) -> R
         let mut parts: Vec<_> = spec.parts.iter().map(|(w, f)| (*w, f())).collect();
         let mut belief = Belief::uniform(1, lo as u32, hi as u32);
         skeletoniser.reset();
-        for f in 0..100 {
+        for f in 0..sequence_frames.max(1) {
             if frame_ms.len() >= frames {
                 break;
             }
@@ -511,6 +521,8 @@ pub fn run_estimate(frames: usize, estimators: &str, models: Option<&Path>) -> R
     Ok(EstimateBench {
         estimators: spec.name,
         frames,
+        sequence_frames: sequence_frames.max(1),
+        sequences: seed as usize,
         points_mean: points as f64 / frames.max(1) as f64,
         frame_ms_median: median(&mut frame_ms),
         frame_ms_p90: percentile(&mut frame_ms, 0.9),

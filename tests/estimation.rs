@@ -155,8 +155,8 @@ fn a_belief_round_trips_through_cbor_and_garbage_is_refused() {
 #[test]
 fn the_estimate_bench_times_the_spec_it_is_given_and_names_a_bad_one() {
     // Structure only: timings are for `morph bench estimate`, never asserted in a test.
-    let b = morph::bench::run_estimate(30, "geometric", None).unwrap();
-    assert_eq!((b.estimators.as_str(), b.frames), ("geometric", 30));
+    let b = morph::bench::run_estimate(30, 100, "geometric", None).unwrap();
+    assert_eq!((b.estimators.as_str(), b.frames, b.sequences), ("geometric", 30, 1));
     assert!(b.points_mean > 100.0, "{b:?}");
     assert!(b.frame_ms_median.is_finite() && b.frame_ms_median > 0.0, "{b:?}");
     // Each frame's observe is part of its whole, so the medians keep that order.
@@ -165,13 +165,15 @@ fn the_estimate_bench_times_the_spec_it_is_given_and_names_a_bad_one() {
         "{b:?}"
     );
     // A fused spec with a weight, one part reading the k-means skeleton the bench makes.
-    let fused = morph::bench::run_estimate(10, "geometric^0.5+skeleton-span", None).unwrap();
+    // Sequences of 4 frames: 10 frames watch three of them (4, 4 and 2).
+    let fused = morph::bench::run_estimate(10, 4, "geometric^0.5+skeleton-span", None).unwrap();
     assert_eq!(fused.estimators, "geometric^0.5+skeleton-span");
+    assert_eq!((fused.sequence_frames, fused.sequences), (4, 3));
     assert!(
         fused.frame_ms_median.is_finite() && fused.fuse_us_median.is_finite(),
         "{fused:?}"
     );
-    let err = morph::bench::run_estimate(5, "geometric+nonsense", None)
+    let err = morph::bench::run_estimate(5, 100, "geometric+nonsense", None)
         .unwrap_err()
         .to_string();
     assert!(err.contains("nonsense"), "{err}");
