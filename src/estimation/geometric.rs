@@ -48,8 +48,7 @@ const MAX_RADIUS_M: f64 = 0.25;
 /// that drifts as a whole (a walk that ran differently) is no hinge. (Seed 7001, geometric:
 /// 79.0 / 79.0 / 78.7 % at 0.5 / 0.7 / 1.0.)
 const STILL_FLOOR: f64 = 0.7;
-/// Components this small are searched point by point rather than through a kd-tree, and
-/// searches from them scan the other component point by point too.
+/// Components this small are searched point by point rather than through a kd-tree.
 const BRUTE_FORCE_POINTS: usize = 32;
 
 /// A joint centre located in one frame.
@@ -1309,10 +1308,6 @@ fn geodesic_from_base(
         } else {
             (b, a, true)
         };
-        // A handful of queries scan the points faster than a tree is built for them (most
-        // frames' unjoined pieces are specks of a few points, each asked once for its
-        // nearest point of the reached arm).
-        let searched = (members[small].len() > BRUTE_FORCE_POINTS).then(|| tree(large)).flatten();
         let mut best: Option<(f64, u32, u32)> = None;
         for &i in &members[small] {
             let p = &pts[i as usize];
@@ -1320,7 +1315,7 @@ fn geodesic_from_base(
             if best.is_some_and(|b| beyond(box_gap2([*p, *p], boxes[large]), b.0)) {
                 continue;
             }
-            let (d2, j) = match searched {
+            let (d2, j) = match tree(large) {
                 Some(t) => {
                     let n = t.query(p).nearest_one::<SquaredEuclidean<f32>>().execute();
                     (n.distance, members[large][n.item as usize])
