@@ -18,7 +18,7 @@
 //! cell's ratio as mixtures: motion onsets (a joint that moved starts motion there) and a
 //! bump in the mean per-frame bend (a joint that bends too little to show corners).
 
-use std::collections::BinaryHeap;
+use std::collections::{BinaryHeap, HashMap};
 
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use nalgebra::{Matrix3, SymmetricEigen, Vector3};
@@ -547,8 +547,16 @@ impl GeometricEstimator {
     }
 
     /// The chain under `n` links given joint cells `placement` and the tip's arc length.
-    fn hypothesis(&self, n: u32, placement: Option<&[usize]>, tip_arc: f64) -> Hypothesis {
-        let bin = self.cfg.bin_m;
+    /// `links` carries what the hypotheses of one estimate share: a joint cell's matches
+    /// in the kept fits, and a link's length between two ends, each worked out once
+    /// however many counts place a joint there (their cost grows with the history).
+    fn hypothesis<'a>(
+        &'a self,
+        n: u32,
+        placement: Option<&[usize]>,
+        tip_arc: f64,
+        links: &mut LinkMemo<'a>,
+    ) -> Hypothesis {
         let Some(cells) = placement else {
             // No placement fits: spread the arc evenly.
             let l = tip_arc / n as f64;
@@ -564,68 +572,14 @@ impl GeometricEstimator {
                 joints: Vec::new(),
             };
         };
-        let arcs: Vec<f64> = cells.iter().map(|&c| (c as f64 + 0.5) * bin).collect();
-        let tol = self.cfg.match_tolerance_m;
-        // Per link, the lengths measured in frames that located both of its ends.
-        let mut samples: Vec<Vec<f64>> = vec![Vec::new(); n as usize];
-        let mut joints: Vec<Option<JointEstimate>> = vec![None; arcs.len()];
-        for fit in &self.fits {
-            let mut ends: Vec<Option<V>> = Vec::with_capacity(n as usize + 1);
-            ends.push(fit.base);
-            for (j, &a) in arcs.iter().enumerate() {
-                let v = fit
-                    .vertices
-                    .iter()
-                    .filter(|v| (v.s - a).abs() <= tol)
-                    .min_by(|x, y| (x.s - a).abs().total_cmp(&(y.s - a).abs()));
-                ends.push(v.map(|v| v.pos));
-                if let Some(v) = v {
-                    let e = joints[j].get_or_insert(JointEstimate {
-                        frame: fit.index,
-                        position: v.pos.into(),
-                        axis: v.axis.into(),
-                        range_rad: [v.bend, v.bend],
-                        frames: 0,
-                    });
-                    e.frame = fit.index;
-                    e.position = v.pos.into();
-                    e.axis = v.axis.into();
-                    e.range_rad = [e.range_rad[0].min(v.bend), e.range_rad[1].max(v.bend)];
-                    e.frames += 1;
-                }
-            }
-            ends.push(fit.tip.map(|t| t.1));
-            for (l, w) in ends.windows(2).enumerate() {
-                if let (Some(a), Some(b)) = (w[0], w[1]) {
-                    samples[l].push((b - a).norm());
-                }
-            }
-        }
-        let mut bounds = Vec::with_capacity(arcs.len() + 2);
-        bounds.push(0.0);
-        bounds.extend(&arcs);
-        bounds.push(tip_arc.max(arcs.last().copied().unwrap_or(0.0)));
-        let links = samples
-            .iter_mut()
-            .enumerate()
-            .map(|(l, xs)| match median(xs) {
-                Some(m) => {
-                    let mad = median(&xs.iter().map(|x| (x - m).abs()).collect::<Vec<_>>()).unwrap_or(0.0);
-                    LinkEstimate {
-                        length_m: m,
-                        sigma_m: (1.4826 * mad / (xs.len() as f64).sqrt()).max(MIN_SIGMA_M),
-                    }
-                }
-                None => LinkEstimate {
-                    length_m: (bounds[l + 1] - bounds[l]).max(0.0),
-                    sigma_m: ARC_ONLY_SIGMA_M,
-                },
-            })
-            .collect();
+        let mut ends = Vec::with_capacity(cells.len() + 2);
+        ends.push(End::Base);
+        ends.extend(cells.iter().map(|&c| End::Joint(c)));
+        ends.push(End::Tip);
         Hypothesis {
             link_count: n,
-            links,
-            joints: joints.into_iter().flatten().collect(),
+            links: ends.windows(2).map(|w| links.link(self, w[0], w[1], tip_arc)).collect(),
+            joints: cells.iter().filter_map(|&c| links.joint(self, c)).collect(),
         }
     }
 
@@ -705,6 +659,115 @@ impl FrameEvidence {
     }
 }
 
+/// One end of a link as the kept fits locate it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+enum End {
+    /// Where the first link meets the support plane.
+    Base,
+    /// The joint placed in this cell.
+    Joint(usize),
+    /// The last link's far end.
+    Tip,
+}
+
+/// What the hypotheses of one `estimate` share (see `GeometricEstimator::hypothesis`).
+#[derive(Debug, Default)]
+struct LinkMemo<'a> {
+    /// Per joint cell, the vertex each kept fit located there (nearest within
+    /// `match_tolerance_m`), in the fits' order.
+    matches: HashMap<usize, Vec<Option<&'a Vertex>>>,
+    /// Per pair of ends, the link between them.
+    links: HashMap<(End, End), LinkEstimate>,
+}
+
+impl<'a> LinkMemo<'a> {
+    /// The vertex each of `est`'s kept fits located in cell `c`.
+    fn matches(&mut self, est: &'a GeometricEstimator, c: usize) -> &[Option<&'a Vertex>] {
+        self.matches.entry(c).or_insert_with(|| {
+            let (a, tol) = ((c as f64 + 0.5) * est.cfg.bin_m, est.cfg.match_tolerance_m);
+            est.fits
+                .iter()
+                .map(|fit| {
+                    fit.vertices
+                        .iter()
+                        .filter(|v| (v.s - a).abs() <= tol)
+                        .min_by(|x, y| (x.s - a).abs().total_cmp(&(y.s - a).abs()))
+                })
+                .collect()
+        })
+    }
+
+    /// The joint in cell `c`: where and about which axis the last fit that located it saw
+    /// it, and the range its bend covered; `None` if no kept fit located it.
+    fn joint(&mut self, est: &'a GeometricEstimator, c: usize) -> Option<JointEstimate> {
+        let mut joint: Option<JointEstimate> = None;
+        for (fit, v) in est.fits.iter().zip(self.matches(est, c)) {
+            let Some(v) = v else { continue };
+            let e = joint.get_or_insert(JointEstimate {
+                frame: fit.index,
+                position: v.pos.into(),
+                axis: v.axis.into(),
+                range_rad: [v.bend, v.bend],
+                frames: 0,
+            });
+            e.frame = fit.index;
+            e.position = v.pos.into();
+            e.axis = v.axis.into();
+            e.range_rad = [e.range_rad[0].min(v.bend), e.range_rad[1].max(v.bend)];
+            e.frames += 1;
+        }
+        joint
+    }
+
+    /// The link from `a` to `b`: the median of the lengths measured in the kept fits that
+    /// located both ends, else the arc between them.
+    fn link(&mut self, est: &'a GeometricEstimator, a: End, b: End, tip_arc: f64) -> LinkEstimate {
+        if let Some(l) = self.links.get(&(a, b)) {
+            return *l;
+        }
+        let bin = est.cfg.bin_m;
+        let arc = |e: End| match e {
+            End::Base => 0.0,
+            End::Joint(c) => (c as f64 + 0.5) * bin,
+            End::Tip => f64::NAN,
+        };
+        // Each end's position in every kept fit.
+        let mut located = |e: End| -> Vec<Option<V>> {
+            match e {
+                End::Base => est.fits.iter().map(|f| f.base).collect(),
+                End::Joint(c) => self.matches(est, c).iter().map(|v| v.map(|v| v.pos)).collect(),
+                End::Tip => est.fits.iter().map(|f| f.tip.map(|t| t.1)).collect(),
+            }
+        };
+        let (from, to) = (located(a), located(b));
+        let mut xs: Vec<f64> = from
+            .iter()
+            .zip(&to)
+            .filter_map(|(p, q)| Some((q.as_ref()? - p.as_ref()?).norm()))
+            .collect();
+        let link = match median(&xs) {
+            Some(m) => {
+                xs.iter_mut().for_each(|x| *x = (*x - m).abs());
+                let mad = median(&xs).unwrap_or(0.0);
+                LinkEstimate {
+                    length_m: m,
+                    sigma_m: (1.4826 * mad / (xs.len() as f64).sqrt()).max(MIN_SIGMA_M),
+                }
+            }
+            None => {
+                // The tip's arc is at least the last joint's.
+                let end = if b == End::Tip { tip_arc.max(arc(a)) } else { arc(b) };
+                LinkEstimate {
+                    length_m: (end - arc(a)).max(0.0),
+                    sigma_m: ARC_ONLY_SIGMA_M,
+                }
+            }
+        };
+        self.links.insert((a, b), link);
+        link
+    }
+}
+
 impl Estimator for GeometricEstimator {
     fn name(&self) -> &str {
         "geometric"
@@ -754,10 +817,11 @@ impl Estimator for GeometricEstimator {
         let placements = self.best_placements(&ratios, &excess, k_max);
         // One tip for every hypothesis.
         let tip_arc = median(&self.tip_arcs).unwrap_or(self.arc_max);
+        let mut links = LinkMemo::default();
         let hypotheses = (0..k as u32)
             .map(|i| {
                 let n = self.min_links + i;
-                self.hypothesis(n, placements[n as usize - 1].as_deref(), tip_arc)
+                self.hypothesis(n, placements[n as usize - 1].as_deref(), tip_arc, &mut links)
             })
             .collect();
         Estimate {
