@@ -1715,6 +1715,11 @@ fn log_add(a: f64, b: f64) -> f64 {
         return a;
     }
     let (hi, lo) = if a > b { (a, b) } else { (b, a) };
+    // Past 40 nats the smaller term adds under e^-40 ≈ 4.3e-18, below half an ulp of any
+    // |hi| ≥ 0.1 (6.9e-18 at 0.1): the sum is `hi` exactly, without the exp and the log.
+    if lo - hi < -40.0 && hi.abs() >= 0.1 {
+        return hi;
+    }
     hi + (lo - hi).exp().ln_1p()
 }
 
