@@ -1836,6 +1836,25 @@ mod tests {
     }
 
     #[test]
+    fn log_add_skips_only_what_cannot_change_the_sum() {
+        let full = |a: f64, b: f64| {
+            let (hi, lo) = if a > b { (a, b) } else { (b, a) };
+            hi + (lo - hi).exp().ln_1p()
+        };
+        for hi in [-1e4, -250.0, -3.7, -0.1, 0.1, 0.5, 2.0, 41.0, 1e3] {
+            for gap in [0.0, 1.0, 20.0, 39.9, 40.0, 40.1, 45.0, 700.0, 800.0] {
+                let lo = hi - gap;
+                assert_eq!(log_add(hi, lo).to_bits(), full(hi, lo).to_bits(), "{hi} {lo}");
+                assert_eq!(log_add(lo, hi).to_bits(), full(hi, lo).to_bits(), "{lo} {hi}");
+            }
+        }
+        // Near zero the small term still shows, and is kept.
+        assert!(log_add(1e-3, 1e-3 - 40.5) > 1e-3);
+        assert_eq!(log_add(f64::NEG_INFINITY, -2.0), -2.0);
+        assert_eq!(log_add(-2.0, f64::NEG_INFINITY), -2.0);
+    }
+
+    #[test]
     fn ln_gamma_matches_factorials() {
         for (x, f) in [(1.0, 1.0f64), (2.0, 1.0), (5.0, 24.0), (10.5, 1133278.3889487855)] {
             assert!((ln_gamma(x) - f.ln()).abs() < 1e-8, "{x}");
