@@ -421,6 +421,8 @@ pub struct EstimateBench {
     pub frames: usize,
     /// Frames per watched sequence.
     pub sequence_frames: usize,
+    /// Frames at the start of each sequence watched but not timed.
+    pub settle_frames: usize,
     /// Sequences watched (each a fresh estimator and belief).
     pub sequences: usize,
     /// Mean arm points per frame.
@@ -439,12 +441,13 @@ impl EstimateBench {
     /// Human-readable table.
     pub fn table(&self) -> String {
         format!(
-            "{} + belief, {} frames of one arm in sequences of {} ({:.0} points each on average), 1 core\n\
+            "{} + belief, {} frames of one arm in sequences of {} timed after the first {} ({:.0} points each on average), 1 core\n\
              frame (observe + estimate + fuse): median {:.3} ms, p90 {:.3} ms\n\
              observe alone: median {:.3} ms; belief fuse alone: median {:.1} µs\n",
             self.estimators,
             self.frames,
             self.sequence_frames,
+            self.settle_frames,
             self.points_mean,
             self.frame_ms_median,
             self.frame_ms_p90,
@@ -456,18 +459,25 @@ impl EstimateBench {
 
 /// Times the estimator spec `estimators` (as `morph eval --estimators` takes one; learned
 /// parts load from `models`, else `models/`) and the belief over `frames` frames of seeded
-/// sequences (`sequence_frames` frames each, paper motion, the embedded default configuration).
+/// sequences (`sequence_frames` frames each, paper motion, the embedded default
+/// configuration), the first `settle_frames` of each sequence watched but not timed: past
+/// `geometric.history_frames` that times a long watch, whose kept fits no longer grow.
 /// Rendering and the k-means skeleton the learned parts read (perception's work) are not
 /// timed.
 pub fn run_estimate(
     frames: usize,
-    sequence_frames: usize,
+    [sequence_frames, settle_frames]: [usize; 2],
     estimators: &str,
     models: Option<&Path>,
 ) -> Result<EstimateBench> {
     use crate::belief::Belief;
     use crate::estimation::ArmFrame;
 
+    if settle_frames >= sequence_frames {
+        return Err(Error::Config(format!(
+            "bench estimate: {sequence_frames} frames a sequence leave none to time after {settle_frames} settling"
+        )));
+    }
     let cfg = Config::default();
     let [lo, hi] = cfg.chain.link_count;
     let spec = crate::eval::estimator_specs(&[estimators.to_string()], models, &cfg)?
@@ -487,14 +497,13 @@ pub fn run_estimate(
         let mut parts: Vec<_> = spec.parts.iter().map(|(w, f)| (*w, f())).collect();
         let mut belief = Belief::uniform(1, lo as u32, hi as u32);
         skeletoniser.reset();
-        for f in 0..sequence_frames.max(1) {
+        for f in 0..sequence_frames {
             if frame_ms.len() >= frames {
                 break;
             }
             let sf = sim.step(&mut renderer);
             let pts: Vec<[f32; 3]> = sf.frame.arm_points().collect();
             let skeleton = skeletoniser.skeletonise(pts.iter().copied(), Some(base)).points;
-            points += pts.len();
             let frame = ArmFrame {
                 index: f,
                 time_s: f as f64 / cfg.camera.rate_hz,
@@ -512,16 +521,20 @@ pub fn run_estimate(
             let refs: Vec<_> = estimates.iter().map(|(n, w, e)| (*n, *w, e)).collect();
             belief.fuse(frame.time_s, &refs);
             let t2 = Instant::now();
-            observe_ms.push((to - t0).as_secs_f64() * 1e3);
-            frame_ms.push((t2 - t0).as_secs_f64() * 1e3);
-            fuse_us.push((t2 - t1).as_secs_f64() * 1e6);
+            if f >= settle_frames {
+                points += pts.len();
+                observe_ms.push((to - t0).as_secs_f64() * 1e3);
+                frame_ms.push((t2 - t0).as_secs_f64() * 1e3);
+                fuse_us.push((t2 - t1).as_secs_f64() * 1e6);
+            }
         }
         seed += 1;
     }
     Ok(EstimateBench {
         estimators: spec.name,
         frames,
-        sequence_frames: sequence_frames.max(1),
+        sequence_frames,
+        settle_frames,
         sequences: seed as usize,
         points_mean: points as f64 / frames.max(1) as f64,
         frame_ms_median: median(&mut frame_ms),

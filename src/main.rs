@@ -234,11 +234,14 @@ enum BenchCommand {
         /// Directory of trained models for learned estimators.
         #[arg(long)]
         models: Option<PathBuf>,
-        /// Frames per watched sequence. The default is the corpus's 100; a sequence longer
-        /// than `geometric.history_frames` (300) times the steady state of a long watch,
-        /// where the kept fits no longer grow.
+        /// Frames per watched sequence (the corpus's 100 unless told).
         #[arg(long, default_value_t = 100)]
         sequence_frames: usize,
+        /// Frames at the start of each sequence watched but not timed. Past
+        /// `geometric.history_frames` (300) the rest time the steady state of a long watch,
+        /// where the fits kept for the lengths no longer grow.
+        #[arg(long, default_value_t = 0)]
+        settle_frames: usize,
     },
     /// Perception speed and segmentation quality on simulated full scenes.
     Perception {
@@ -616,9 +619,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
             estimators,
             models,
             sequence_frames,
+            settle_frames,
         }) => {
             let spec = estimators.unwrap_or_else(|| morph::eval::DEFAULT_ESTIMATOR.to_string());
-            let bench = morph::bench::run_estimate(frames, sequence_frames, &spec, models.as_deref())?;
+            let bench = morph::bench::run_estimate(frames, [sequence_frames, settle_frames], &spec, models.as_deref())?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&bench)?);
             } else {

@@ -155,7 +155,7 @@ fn a_belief_round_trips_through_cbor_and_garbage_is_refused() {
 #[test]
 fn the_estimate_bench_times_the_spec_it_is_given_and_names_a_bad_one() {
     // Structure only: timings are for `morph bench estimate`, never asserted in a test.
-    let b = morph::bench::run_estimate(30, 100, "geometric", None).unwrap();
+    let b = morph::bench::run_estimate(30, [100, 0], "geometric", None).unwrap();
     assert_eq!((b.estimators.as_str(), b.frames, b.sequences), ("geometric", 30, 1));
     assert!(b.points_mean > 100.0, "{b:?}");
     assert!(b.frame_ms_median.is_finite() && b.frame_ms_median > 0.0, "{b:?}");
@@ -165,15 +165,20 @@ fn the_estimate_bench_times_the_spec_it_is_given_and_names_a_bad_one() {
         "{b:?}"
     );
     // A fused spec with a weight, one part reading the k-means skeleton the bench makes.
-    // Sequences of 4 frames: 10 frames watch three of them (4, 4 and 2).
-    let fused = morph::bench::run_estimate(10, 4, "geometric^0.5+skeleton-span", None).unwrap();
+    // Sequences of 6 frames, the first 2 untimed: 10 frames time three of them (4, 4 and 2).
+    let fused = morph::bench::run_estimate(10, [6, 2], "geometric^0.5+skeleton-span", None).unwrap();
     assert_eq!(fused.estimators, "geometric^0.5+skeleton-span");
-    assert_eq!((fused.sequence_frames, fused.sequences), (4, 3));
+    assert_eq!((fused.sequence_frames, fused.settle_frames, fused.sequences), (6, 2, 3));
+    // Settling that leaves nothing to time is refused, by name.
+    let err = morph::bench::run_estimate(10, [4, 4], "geometric", None)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("settling"), "{err}");
     assert!(
         fused.frame_ms_median.is_finite() && fused.fuse_us_median.is_finite(),
         "{fused:?}"
     );
-    let err = morph::bench::run_estimate(5, 100, "geometric+nonsense", None)
+    let err = morph::bench::run_estimate(5, [100, 0], "geometric+nonsense", None)
         .unwrap_err()
         .to_string();
     assert!(err.contains("nonsense"), "{err}");

@@ -1715,8 +1715,9 @@ fn log_add(a: f64, b: f64) -> f64 {
         return a;
     }
     let (hi, lo) = if a > b { (a, b) } else { (b, a) };
-    // Past 40 nats the smaller term adds under e^-40 ≈ 4.3e-18, below half an ulp of any
-    // |hi| ≥ 0.1 (6.9e-18 at 0.1): the sum is `hi` exactly, without the exp and the log.
+    // Past 40 nats the smaller term adds under e^-40 ≈ 4.25e-18, below half the gap to
+    // either neighbour of any |hi| ≥ 0.1 (2^-57 ≈ 6.9e-18 at worst): the sum is `hi`
+    // exactly, without the exp and the log.
     if lo - hi < -40.0 && hi.abs() >= 0.1 {
         return hi;
     }
@@ -1841,8 +1842,18 @@ mod tests {
             let (hi, lo) = if a > b { (a, b) } else { (b, a) };
             hi + (lo - hi).exp().ln_1p()
         };
-        for hi in [-1e4, -250.0, -3.7, -0.1, 0.1, 0.5, 2.0, 41.0, 1e3] {
-            for gap in [0.0, 1.0, 20.0, 39.9, 40.0, 40.1, 45.0, 700.0, 800.0] {
+        let mut his = vec![-1e4, -250.0, -3.7, 2.0, 41.0, 1e3];
+        // Around the magnitude bound, on both sides, and a power of two (its lower ulp gap is
+        // the smaller one).
+        for m in [0.03, 0.06, 0.0999, 0.1, 0.125, 0.13, 0.2, 0.5] {
+            his.extend([m, -m]);
+        }
+        // Gaps across the 40-nat bound finely: a bound moved a little either way fails.
+        let gaps = (0..=120)
+            .map(|i| 35.0 + 0.05 * i as f64)
+            .chain([0.0, 1.0, 20.0, 700.0, 800.0]);
+        for gap in gaps {
+            for &hi in &his {
                 let lo = hi - gap;
                 assert_eq!(log_add(hi, lo).to_bits(), full(hi, lo).to_bits(), "{hi} {lo}");
                 assert_eq!(log_add(lo, hi).to_bits(), full(hi, lo).to_bits(), "{lo} {hi}");
@@ -1852,6 +1863,71 @@ mod tests {
         assert!(log_add(1e-3, 1e-3 - 40.5) > 1e-3);
         assert_eq!(log_add(f64::NEG_INFINITY, -2.0), -2.0);
         assert_eq!(log_add(-2.0, f64::NEG_INFINITY), -2.0);
+        assert!(log_add(f64::NAN, 1.0).is_nan() && log_add(1.0, f64::NAN).is_nan());
+    }
+
+    #[test]
+    fn links_come_from_the_fits_that_locate_both_ends_and_else_from_the_arc() {
+        let cfg = crate::config::Config::default().geometric;
+        let (bin, tol) = (cfg.bin_m, cfg.match_tolerance_m);
+        let mut est = GeometricEstimator::new(cfg, [2, 6]);
+        // A joint in cell 20 (arc 0.205 m), seen near there in two fits; the tip in one.
+        let vertex = |s: f64, z: f64, bend: f64| Vertex {
+            s,
+            pos: V::new(0.0, 0.0, z),
+            bend,
+            axis: V::x(),
+        };
+        let at = 20.5 * bin;
+        est.fits = vec![
+            FrameFit {
+                index: 0,
+                base: Some(V::zeros()),
+                tip: None,
+                // The nearer of two vertices within the tolerance is the joint's.
+                vertices: vec![vertex(at - 0.5 * tol, 0.9, 0.1), vertex(at + 0.1 * tol, 0.20, 0.3)],
+            },
+            FrameFit {
+                index: 1,
+                base: Some(V::zeros()),
+                tip: Some((0.5, V::new(0.0, 0.0, 0.5))),
+                vertices: vec![vertex(at, 0.22, 0.5)],
+            },
+            FrameFit {
+                index: 2,
+                base: None,
+                tip: Some((0.5, V::new(0.0, 0.0, 0.6))),
+                vertices: vec![vertex(at + 2.0 * tol, 0.3, 0.9)],
+            },
+        ];
+        let mut memo = LinkMemo::default();
+        let h = est.hypothesis(2, Some(&[20]), 0.45, &mut memo);
+        assert_eq!(h.links.len(), 2);
+        // Base to joint: the fits 0 and 1 (0.20 and 0.22 m), median and MAD.
+        assert!((h.links[0].length_m - 0.21).abs() < 1e-12, "{h:?}");
+        assert!(
+            (h.links[0].sigma_m - 1.4826 * 0.01 / 2f64.sqrt()).abs() < 1e-12,
+            "{h:?}"
+        );
+        // Joint to tip: fit 1 alone (fit 2 did not locate the joint).
+        assert!((h.links[1].length_m - 0.28).abs() < 1e-12, "{h:?}");
+        assert_eq!(h.links[1].sigma_m, MIN_SIGMA_M);
+        // The joint: located in fits 0 and 1, the last of them gives where; its bend range.
+        assert_eq!(h.joints.len(), 1);
+        let j = &h.joints[0];
+        assert_eq!((j.frame, j.frames, j.range_rad), (1, 2, [0.3, 0.5]));
+        assert_eq!(j.position, [0.0, 0.0, 0.22]);
+        // A second count with the same first link reads the memo's, the same to the bit.
+        let h3 = est.hypothesis(3, Some(&[20, 40]), 0.45, &mut memo);
+        assert_eq!(h3.links[0], h.links[0]);
+        // No fit locates cell 40: its links fall back on the arc, the last one to the tip's
+        // arc (0.45 m), never below the joint's own.
+        assert!((h3.links[1].length_m - 20.0 * bin).abs() < 1e-12, "{h3:?}");
+        assert!((h3.links[2].length_m - (0.45 - 40.5 * bin)).abs() < 1e-12, "{h3:?}");
+        assert_eq!(h3.links[2].sigma_m, ARC_ONLY_SIGMA_M);
+        let short = est.hypothesis(3, Some(&[20, 60]), 0.45, &mut memo);
+        assert_eq!(short.links[2].length_m, 0.0);
+        assert_eq!(h3.joints.len(), 1);
     }
 
     #[test]

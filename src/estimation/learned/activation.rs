@@ -1,6 +1,7 @@
-//! The LSTM's activations in plain f32 without libm calls, shared by training (the
+//! The LSTM's activations in plain f32 without libm calls, shared by the training step (the
 //! hand-written backward) and streaming inference, so that a loop over a layer's gates
-//! vectorises and both sides compute the same function.
+//! vectorises and both compute the same function. (Validation runs burn's forward, whose
+//! activations differ from these by ulps.)
 
 /// `e^x` in f32 without a libm call, so that loops over gates vectorise: Cephes' `expf`
 /// (range reduction by ln 2, degree-6 polynomial, about 1 ulp), the input clamped to

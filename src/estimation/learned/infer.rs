@@ -107,7 +107,8 @@ impl StreamNet {
     }
 
     /// [`Self::step`] compiled for AVX2: eight lanes where the portable build has four.
-    /// No fused multiply-add is enabled, so both builds round alike, bit for bit.
+    /// Rust never fuses a multiply and an add, and every vector operation rounds as its
+    /// scalar twin does, so both builds give the same bits.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     fn step_avx2(&self, state: &mut StreamState, x: &[f32], out: &mut [f32]) {
@@ -309,8 +310,9 @@ mod tests {
     use super::*;
     use crate::rng::Draw;
 
-    /// The AVX2 build of a step and the portable one give the same bits: the service's
-    /// outputs do not depend on which CPU runs it. (Checks nothing where AVX2 is absent.)
+    /// The AVX2 build of a step and the portable one give the same bits: the LSTMs'
+    /// outputs do not depend on whether the CPU has AVX2. (Where it has not, both calls run
+    /// the portable build, and the test says so.)
     #[test]
     fn the_avx2_step_and_the_portable_step_agree_bit_for_bit() {
         // A hidden width that is not a multiple of eight exercises the loops' tails.
@@ -324,6 +326,10 @@ mod tests {
         let w: Vec<f32> = (0..shape.param_count())
             .map(|_| rng.uniform(-0.6, 0.6) as f32)
             .collect();
+        #[cfg(target_arch = "x86_64")]
+        if !std::is_x86_feature_detected!("avx2") {
+            eprintln!("no AVX2 here: the portable step is compared with itself");
+        }
         let net = StreamNet::from_flat(shape, &w);
         let (mut fast, mut plain) = (net.state(), net.state());
         let (mut out_fast, mut out_plain) = (vec![0.0; 4], vec![0.0; 4]);
