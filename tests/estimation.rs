@@ -169,15 +169,15 @@ fn the_estimate_bench_times_the_spec_it_is_given_and_names_a_bad_one() {
     let fused = morph::bench::run_estimate(10, [6, 2], "geometric^0.5+skeleton-span", None).unwrap();
     assert_eq!(fused.estimators, "geometric^0.5+skeleton-span");
     assert_eq!((fused.sequence_frames, fused.settle_frames, fused.sequences), (6, 2, 3));
+    assert!(
+        fused.frame_ms_median.is_finite() && fused.fuse_us_median.is_finite(),
+        "{fused:?}"
+    );
     // Settling that leaves nothing to time is refused, by name.
     let err = morph::bench::run_estimate(10, [4, 4], "geometric", None)
         .unwrap_err()
         .to_string();
     assert!(err.contains("settling"), "{err}");
-    assert!(
-        fused.frame_ms_median.is_finite() && fused.fuse_us_median.is_finite(),
-        "{fused:?}"
-    );
     let err = morph::bench::run_estimate(5, [100, 0], "geometric+nonsense", None)
         .unwrap_err()
         .to_string();

@@ -214,6 +214,11 @@ impl GeometricEstimator {
         (s / self.cfg.bin_m).floor().max(0.0) as usize
     }
 
+    /// The arc length at the middle of cell `c` (where `cell_of` puts it).
+    fn cell_arc(&self, c: usize) -> f64 {
+        (c as f64 + 0.5) * self.cfg.bin_m
+    }
+
     fn grow_cells(&mut self, n: usize) {
         if self.cells.visible.len() < n {
             self.cells.visible.resize(n, 0);
@@ -598,7 +603,7 @@ impl GeometricEstimator {
         }
         let tol = self.cfg.corner_tolerance_m;
         for c in 0..cells {
-            let s = (c as f64 + 0.5) * self.cfg.bin_m;
+            let s = self.cell_arc(c);
             if !ev.visible(s) {
                 continue;
             }
@@ -623,7 +628,7 @@ impl GeometricEstimator {
         {
             self.onset_frames += 1;
             for c in 0..cells {
-                let s = (c as f64 + 0.5) * self.cfg.bin_m;
+                let s = self.cell_arc(c);
                 if (s - s0).abs() <= tol {
                     self.cells.onsets[c] += 1;
                 }
@@ -684,7 +689,7 @@ impl<'a> LinkMemo<'a> {
     /// The vertex each of `est`'s kept fits located in cell `c`.
     fn matches(&mut self, est: &'a GeometricEstimator, c: usize) -> &[Option<&'a Vertex>] {
         self.matches.entry(c).or_insert_with(|| {
-            let (a, tol) = ((c as f64 + 0.5) * est.cfg.bin_m, est.cfg.match_tolerance_m);
+            let (a, tol) = (est.cell_arc(c), est.cfg.match_tolerance_m);
             est.fits
                 .iter()
                 .map(|fit| {
@@ -725,25 +730,28 @@ impl<'a> LinkMemo<'a> {
         if let Some(l) = self.links.get(&(a, b)) {
             return *l;
         }
-        let bin = est.cfg.bin_m;
-        let arc = |e: End| match e {
-            End::Base => 0.0,
-            End::Joint(c) => (c as f64 + 0.5) * bin,
-            End::Tip => f64::NAN,
+        // Where the link starts along the arc (a link never starts at the tip, nor ends at
+        // the base).
+        let start = match a {
+            End::Joint(c) => est.cell_arc(c),
+            End::Base | End::Tip => 0.0,
         };
-        // Each end's position in every kept fit.
-        let mut located = |e: End| -> Vec<Option<V>> {
-            match e {
-                End::Base => est.fits.iter().map(|f| f.base).collect(),
-                End::Joint(c) => self.matches(est, c).iter().map(|v| v.map(|v| v.pos)).collect(),
-                End::Tip => est.fits.iter().map(|f| f.tip.map(|t| t.1)).collect(),
+        for e in [a, b] {
+            if let End::Joint(c) = e {
+                self.matches(est, c);
             }
+        }
+        // An end's position in kept fit `i`.
+        let at = |e: End, i: usize, fit: &FrameFit| match e {
+            End::Base => fit.base,
+            End::Joint(c) => self.matches.get(&c).and_then(|m| m[i]).map(|v| v.pos),
+            End::Tip => fit.tip.map(|t| t.1),
         };
-        let (from, to) = (located(a), located(b));
-        let mut xs: Vec<f64> = from
+        let mut xs: Vec<f64> = est
+            .fits
             .iter()
-            .zip(&to)
-            .filter_map(|(p, q)| Some((q.as_ref()? - p.as_ref()?).norm()))
+            .enumerate()
+            .filter_map(|(i, fit)| Some((at(b, i, fit)? - at(a, i, fit)?).norm()))
             .collect();
         let link = match median(&xs) {
             Some(m) => {
@@ -756,9 +764,12 @@ impl<'a> LinkMemo<'a> {
             }
             None => {
                 // The tip's arc is at least the last joint's.
-                let end = if b == End::Tip { tip_arc.max(arc(a)) } else { arc(b) };
+                let end = match b {
+                    End::Joint(c) => est.cell_arc(c),
+                    End::Base | End::Tip => tip_arc.max(start),
+                };
                 LinkEstimate {
-                    length_m: (end - arc(a)).max(0.0),
+                    length_m: (end - start).max(0.0),
                     sigma_m: ARC_ONLY_SIGMA_M,
                 }
             }
