@@ -27,6 +27,68 @@ pub fn median(values: &[f64]) -> Option<f64> {
     quantile(values, 0.5)
 }
 
+/// `quantile` of values already in `total_cmp` order with no NaN among them, to the bit,
+/// without selecting: for a series kept sorted as it changes.
+pub fn quantile_sorted(sorted: &[f64], q: f64) -> Option<f64> {
+    let last = sorted.len().checked_sub(1)?;
+    let pos = q.clamp(0.0, 1.0) * last as f64;
+    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
+    let (a, b) = (sorted[lo], sorted[hi]);
+    if lo == hi {
+        return Some(a);
+    }
+    if a.is_infinite() || b.is_infinite() {
+        return Some(b);
+    }
+    Some(a + (pos - lo as f64) * (b - a))
+}
+
+/// The median of `|x - m|` over values in `total_cmp` order with no NaN (`median` of the
+/// deviations, to the bit), read in one walk outward from where `m` sits: deviations
+/// shrink toward `m` on its left and grow away from it on its right, so the two runs merge
+/// in order and only the first half of them is read.
+pub fn median_deviation_sorted(sorted: &[f64], m: f64) -> Option<f64> {
+    let last = sorted.len().checked_sub(1)?;
+    let pos = 0.5 * last as f64;
+    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
+    let split = sorted.partition_point(|&x| x < m);
+    // The next deviation on each side: left of `l`, and at `r`.
+    let (mut l, mut r) = (split, split);
+    let mut a = f64::NAN;
+    for k in 0..=hi {
+        let left = l.checked_sub(1).map(|i| (sorted[i] - m).abs());
+        let right = sorted.get(r).map(|&x| (x - m).abs());
+        let d = match (left, right) {
+            (Some(x), Some(y)) if x.total_cmp(&y).is_le() => {
+                l -= 1;
+                x
+            }
+            (_, Some(y)) => {
+                r += 1;
+                y
+            }
+            (Some(x), None) => {
+                l -= 1;
+                x
+            }
+            (None, None) => return None,
+        };
+        if k == lo {
+            a = d;
+        }
+        if k == hi {
+            if lo == hi {
+                return Some(a);
+            }
+            if a.is_infinite() || d.is_infinite() {
+                return Some(d);
+            }
+            return Some(a + (pos - lo as f64) * (d - a));
+        }
+    }
+    None
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -43,6 +105,49 @@ mod tests {
             _ if a.is_infinite() || b.is_infinite() => b,
             _ => a + (pos - lo as f64) * (b - a),
         })
+    }
+
+    #[test]
+    fn quantiles_and_deviations_of_a_sorted_series_match_selection_to_the_bit() {
+        use crate::rng::Draw;
+        let mut rng = crate::rng::stream(11, 0);
+        for n in [1usize, 2, 3, 4, 7, 10, 101, 300] {
+            for round in 0..20 {
+                // Few distinct values (ties on both sides of the median), a signed zero, and
+                // in some rounds an infinity at either end.
+                let mut v: Vec<f64> = (0..n)
+                    .map(|_| {
+                        let jitter = if round % 2 == 0 { rng.uniform(0.0, 1e-3) } else { 0.0 };
+                        (rng.int_in(0, 8) as f64 - 4.0) * 0.013 + jitter
+                    })
+                    .collect();
+                if n > 3 {
+                    v[0] = -0.0;
+                    v[1] = 0.0;
+                    match round % 4 {
+                        1 => v[2] = f64::INFINITY,
+                        2 => v[2] = f64::NEG_INFINITY,
+                        _ => {}
+                    }
+                }
+                let mut sorted = v.clone();
+                sorted.sort_by(f64::total_cmp);
+                for q in [0.0, 0.25, 0.5, 0.9, 1.0] {
+                    let want = quantile(&v, q).map(f64::to_bits);
+                    assert_eq!(quantile_sorted(&sorted, q).map(f64::to_bits), want, "n {n} q {q} {v:?}");
+                }
+                let m = median(&v).unwrap();
+                let dev: Vec<f64> = v.iter().map(|x| (x - m).abs()).collect();
+                let want = median(&dev).map(f64::to_bits);
+                assert_eq!(
+                    median_deviation_sorted(&sorted, m).map(f64::to_bits),
+                    want,
+                    "n {n} {v:?}"
+                );
+            }
+        }
+        assert_eq!(quantile_sorted(&[], 0.5), None);
+        assert_eq!(median_deviation_sorted(&[], 0.0), None);
     }
 
     #[test]

@@ -18,14 +18,14 @@
 //! cell's ratio as mixtures: motion onsets (a joint that moved starts motion there) and a
 //! bump in the mean per-frame bend (a joint that bends too little to show corners).
 
-use std::collections::{BinaryHeap, HashMap};
+use std::collections::{BinaryHeap, HashMap, VecDeque};
 
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use nalgebra::{Matrix3, SymmetricEigen, Vector3};
 
 use crate::config::GeometricConfig;
 use crate::estimation::{ArmFrame, Estimate, Estimator, Hypothesis, JointEstimate, LinkEstimate, P, Plane};
-use crate::stats::median;
+use crate::stats::{median, median_deviation_sorted, quantile_sorted};
 
 type V = Vector3<f64>;
 
@@ -117,11 +117,14 @@ pub struct GeometricEstimator {
     contacts: Vec<Contact>,
     /// Centre curves of the last `motion_lag_frames` fitted frames, oldest first (frames
     /// that gave no fit are skipped, so the lag spans them too).
-    recent: std::collections::VecDeque<Vec<(f64, V)>>,
+    recent: VecDeque<Vec<(f64, V)>>,
     /// Frames in which a motion onset was found.
     onset_frames: u32,
     /// The cells' Beta-Binomial evidence under each prior.
     evidence: Priors,
+    /// Joint matches and link lengths over the kept fits, shared by successive estimates
+    /// (in a cell because `estimate` reads the estimator; `fold` steps it on).
+    links: std::cell::RefCell<LinkCache>,
 }
 
 /// The Beta-Binomial evidence of a cell's counts under each configured prior.
@@ -180,9 +183,10 @@ impl GeometricEstimator {
             tip_arcs: Vec::new(),
             arc_ends: Vec::new(),
             contacts: Vec::new(),
-            recent: std::collections::VecDeque::new(),
+            recent: VecDeque::new(),
             onset_frames: 0,
             evidence: Priors::new(&cfg),
+            links: Default::default(),
             cfg,
         }
     }
@@ -216,7 +220,7 @@ impl GeometricEstimator {
 
     /// The arc length at the middle of cell `c` (where `cell_of` puts it).
     fn cell_arc(&self, c: usize) -> f64 {
-        (c as f64 + 0.5) * self.cfg.bin_m
+        cell_centre(c, self.cfg.bin_m)
     }
 
     fn grow_cells(&mut self, n: usize) {
@@ -552,16 +556,10 @@ impl GeometricEstimator {
     }
 
     /// The chain under `n` links given joint cells `placement` and the tip's arc length.
-    /// `links` carries what the hypotheses of one estimate share: a joint cell's matches
-    /// in the kept fits, and a link's length between two ends, each worked out once
-    /// however many counts place a joint there (their cost grows with the history).
-    fn hypothesis<'a>(
-        &'a self,
-        n: u32,
-        placement: Option<&[usize]>,
-        tip_arc: f64,
-        links: &mut LinkMemo<'a>,
-    ) -> Hypothesis {
+    /// `links` carries what the hypotheses share: a joint cell's matches in the kept fits
+    /// and a link's lengths between two ends, each worked out once however many counts
+    /// place a joint there, and kept across frames while estimates go on using them.
+    fn hypothesis(&self, n: u32, placement: Option<&[usize]>, tip_arc: f64, links: &mut LinkMemo<'_>) -> Hypothesis {
         let Some(cells) = placement else {
             // No placement fits: spread the arc evenly.
             let l = tip_arc / n as f64;
@@ -638,6 +636,9 @@ impl GeometricEstimator {
         while self.recent.len() > lag {
             self.recent.pop_front();
         }
+        let full = self.fits.len() >= self.cfg.history_frames.max(1);
+        let (bin, tol) = (self.cfg.bin_m, self.cfg.match_tolerance_m);
+        self.links.get_mut().advance(bin, tol, &fit, full);
         push_bounded(&mut self.fits, fit, self.cfg.history_frames);
     }
 }
@@ -675,36 +676,137 @@ enum End {
     Tip,
 }
 
-/// What the hypotheses of one `estimate` share (see `GeometricEstimator::hypothesis`).
-#[derive(Debug, Default)]
-struct LinkMemo<'a> {
-    /// Per joint cell, the vertex each kept fit located there (nearest within
-    /// `match_tolerance_m`), in the fits' order.
-    matches: HashMap<usize, Vec<Option<&'a Vertex>>>,
-    /// Per pair of ends, the link between them.
-    links: HashMap<(End, End), LinkEstimate>,
+/// The vertex `fit` located nearest arc `a`, if any within `tol`.
+fn match_at(fit: &FrameFit, a: f64, tol: f64) -> Option<Vertex> {
+    fit.vertices
+        .iter()
+        .filter(|v| (v.s - a).abs() <= tol)
+        .min_by(|x, y| (x.s - a).abs().total_cmp(&(y.s - a).abs()))
+        .copied()
 }
 
-impl<'a> LinkMemo<'a> {
-    /// The vertex each of `est`'s kept fits located in cell `c`.
-    fn matches(&mut self, est: &'a GeometricEstimator, c: usize) -> &[Option<&'a Vertex>] {
-        self.matches.entry(c).or_insert_with(|| {
+/// The length `fit` measured from `a` to `b`, given each joint end's match in it.
+fn length_in(fit: &FrameFit, (a, ma): (End, Option<&Vertex>), (b, mb): (End, Option<&Vertex>)) -> Option<f64> {
+    let at = |e: End, m: Option<&Vertex>| match e {
+        End::Base => fit.base,
+        End::Joint(_) => m.map(|v| v.pos),
+        End::Tip => fit.tip.map(|t| t.1),
+    };
+    Some((at(b, mb)? - at(a, ma)?).norm())
+}
+
+/// What the estimates of successive frames share: per joint cell, the vertex each kept
+/// fit located there; per link, the length each kept fit measured, and those lengths in
+/// order. `fold` keeps both in step with the fits as they come and go, so an estimate
+/// reads a link's median and MAD without rescanning up to `history_frames` fits for every
+/// link of every count; an estimate drops the keys it did not use.
+#[derive(Debug, Clone, Default)]
+struct LinkCache {
+    /// Per joint cell, aligned with `GeometricEstimator::fits`.
+    cells: HashMap<usize, VecDeque<Option<Vertex>>>,
+    /// Per pair of ends; both ends' cells are in `cells`.
+    links: HashMap<(End, End), Lengths>,
+}
+
+/// The lengths the kept fits measured of one link.
+#[derive(Debug, Clone, Default)]
+struct Lengths {
+    /// Per kept fit, in order: what it measured, if it located both ends.
+    per_fit: VecDeque<Option<f64>>,
+    /// The measured lengths less any NaN, in `total_cmp` order.
+    sorted: Vec<f64>,
+    /// How many kept fits measured the link (NaN included, as the MAD's count has them).
+    measured: usize,
+}
+
+impl Lengths {
+    fn push(&mut self, x: Option<f64>) {
+        self.per_fit.push_back(x);
+        if let Some(x) = x {
+            self.measured += 1;
+            if !x.is_nan() {
+                let at = self.sorted.partition_point(|y| y.total_cmp(&x).is_lt());
+                self.sorted.insert(at, x);
+            }
+        }
+    }
+
+    fn pop_front(&mut self) {
+        if let Some(Some(x)) = self.per_fit.pop_front() {
+            self.measured -= 1;
+            if let Ok(at) = self.sorted.binary_search_by(|y| y.total_cmp(&x)) {
+                self.sorted.remove(at);
+            }
+        }
+    }
+
+    /// Median and MAD-based σ, as `median` over the measured lengths gives them.
+    fn estimate(&self) -> Option<LinkEstimate> {
+        let m = quantile_sorted(&self.sorted, 0.5)?;
+        let mad = median_deviation_sorted(&self.sorted, m).unwrap_or(0.0);
+        Some(LinkEstimate {
+            length_m: m,
+            sigma_m: (1.4826 * mad / (self.measured as f64).sqrt()).max(MIN_SIGMA_M),
+        })
+    }
+}
+
+impl LinkCache {
+    /// Steps every kept series past one more fit, the oldest leaving when `drop_oldest`.
+    fn advance(&mut self, bin_m: f64, tol: f64, fit: &FrameFit, drop_oldest: bool) {
+        let LinkCache { cells, links } = self;
+        for (&c, m) in cells.iter_mut() {
+            if drop_oldest {
+                m.pop_front();
+            }
+            m.push_back(match_at(fit, cell_centre(c, bin_m), tol));
+        }
+        let newest = |e: End| match e {
+            End::Joint(c) => cells.get(&c).and_then(|m| m.back().copied().flatten()),
+            End::Base | End::Tip => None,
+        };
+        for (&(a, b), l) in links.iter_mut() {
+            if drop_oldest {
+                l.pop_front();
+            }
+            l.push(length_in(fit, (a, newest(a).as_ref()), (b, newest(b).as_ref())));
+        }
+    }
+}
+
+/// What the hypotheses of one `estimate` share (see `GeometricEstimator::hypothesis`): the
+/// cache across frames, and which of its keys this estimate used.
+#[derive(Debug)]
+struct LinkMemo<'c> {
+    cache: &'c mut LinkCache,
+    used_cells: Vec<usize>,
+    used_links: Vec<(End, End)>,
+}
+
+impl<'c> LinkMemo<'c> {
+    fn new(cache: &'c mut LinkCache) -> Self {
+        Self {
+            cache,
+            used_cells: Vec::new(),
+            used_links: Vec::new(),
+        }
+    }
+
+    /// The vertex each of `est`'s kept fits located in cell `c` (nearest within
+    /// `match_tolerance_m`), in the fits' order.
+    fn matches(&mut self, est: &GeometricEstimator, c: usize) -> &VecDeque<Option<Vertex>> {
+        if !self.used_cells.contains(&c) {
+            self.used_cells.push(c);
+        }
+        self.cache.cells.entry(c).or_insert_with(|| {
             let (a, tol) = (est.cell_arc(c), est.cfg.match_tolerance_m);
-            est.fits
-                .iter()
-                .map(|fit| {
-                    fit.vertices
-                        .iter()
-                        .filter(|v| (v.s - a).abs() <= tol)
-                        .min_by(|x, y| (x.s - a).abs().total_cmp(&(y.s - a).abs()))
-                })
-                .collect()
+            est.fits.iter().map(|fit| match_at(fit, a, tol)).collect()
         })
     }
 
     /// The joint in cell `c`: where and about which axis the last fit that located it saw
     /// it, and the range its bend covered; `None` if no kept fit located it.
-    fn joint(&mut self, est: &'a GeometricEstimator, c: usize) -> Option<JointEstimate> {
+    fn joint(&mut self, est: &GeometricEstimator, c: usize) -> Option<JointEstimate> {
         let mut joint: Option<JointEstimate> = None;
         for (fit, v) in est.fits.iter().zip(self.matches(est, c)) {
             let Some(v) = v else { continue };
@@ -726,56 +828,52 @@ impl<'a> LinkMemo<'a> {
 
     /// The link from `a` to `b`: the median of the lengths measured in the kept fits that
     /// located both ends, else the arc between them.
-    fn link(&mut self, est: &'a GeometricEstimator, a: End, b: End, tip_arc: f64) -> LinkEstimate {
-        if let Some(l) = self.links.get(&(a, b)) {
-            return *l;
-        }
-        // Where the link starts along the arc (a link never starts at the tip, nor ends at
-        // the base).
-        let start = match a {
-            End::Joint(c) => est.cell_arc(c),
-            End::Base | End::Tip => 0.0,
-        };
+    fn link(&mut self, est: &GeometricEstimator, a: End, b: End, tip_arc: f64) -> LinkEstimate {
         for e in [a, b] {
             if let End::Joint(c) = e {
                 self.matches(est, c);
             }
         }
-        // An end's position in kept fit `i`.
-        let at = |e: End, i: usize, fit: &FrameFit| match e {
-            End::Base => fit.base,
-            End::Joint(c) => self.matches.get(&c).and_then(|m| m[i]).map(|v| v.pos),
-            End::Tip => fit.tip.map(|t| t.1),
-        };
-        let mut xs: Vec<f64> = est
-            .fits
-            .iter()
-            .enumerate()
-            .filter_map(|(i, fit)| Some((at(b, i, fit)? - at(a, i, fit)?).norm()))
-            .collect();
-        let link = match median(&xs) {
-            Some(m) => {
-                xs.iter_mut().for_each(|x| *x = (*x - m).abs());
-                let mad = median(&xs).unwrap_or(0.0);
-                LinkEstimate {
-                    length_m: m,
-                    sigma_m: (1.4826 * mad / (xs.len() as f64).sqrt()).max(MIN_SIGMA_M),
-                }
+        if !self.used_links.contains(&(a, b)) {
+            self.used_links.push((a, b));
+        }
+        let LinkCache { cells, links } = &mut *self.cache;
+        let lengths = links.entry((a, b)).or_insert_with(|| {
+            let of = |e: End| match e {
+                End::Joint(c) => cells.get(&c),
+                End::Base | End::Tip => None,
+            };
+            let (ma, mb) = (of(a), of(b));
+            let mut l = Lengths::default();
+            for (i, fit) in est.fits.iter().enumerate() {
+                let (va, vb) = (ma.and_then(|d| d[i].as_ref()), mb.and_then(|d| d[i].as_ref()));
+                l.push(length_in(fit, (a, va), (b, vb)));
             }
-            None => {
-                // The tip's arc is at least the last joint's.
-                let end = match b {
-                    End::Joint(c) => est.cell_arc(c),
-                    End::Base | End::Tip => tip_arc.max(start),
-                };
-                LinkEstimate {
-                    length_m: (end - start).max(0.0),
-                    sigma_m: ARC_ONLY_SIGMA_M,
-                }
+            l
+        });
+        lengths.estimate().unwrap_or_else(|| {
+            // Where the link starts along the arc (a link never starts at the tip, nor ends
+            // at the base); the tip's arc is at least the last joint's.
+            let start = match a {
+                End::Joint(c) => est.cell_arc(c),
+                End::Base | End::Tip => 0.0,
+            };
+            let end = match b {
+                End::Joint(c) => est.cell_arc(c),
+                End::Base | End::Tip => tip_arc.max(start),
+            };
+            LinkEstimate {
+                length_m: (end - start).max(0.0),
+                sigma_m: ARC_ONLY_SIGMA_M,
             }
-        };
-        self.links.insert((a, b), link);
-        link
+        })
+    }
+
+    /// Drops from the cache what this estimate did not use.
+    fn finish(self) {
+        let (cells, links) = (self.used_cells, self.used_links);
+        self.cache.cells.retain(|c, _| cells.contains(c));
+        self.cache.links.retain(|l, _| links.contains(l));
     }
 }
 
@@ -828,13 +926,15 @@ impl Estimator for GeometricEstimator {
         let placements = self.best_placements(&ratios, &excess, k_max);
         // One tip for every hypothesis.
         let tip_arc = median(&self.tip_arcs).unwrap_or(self.arc_max);
-        let mut links = LinkMemo::default();
+        let mut cache = self.links.borrow_mut();
+        let mut links = LinkMemo::new(&mut cache);
         let hypotheses = (0..k as u32)
             .map(|i| {
                 let n = self.min_links + i;
                 self.hypothesis(n, placements[n as usize - 1].as_deref(), tip_arc, &mut links)
             })
             .collect();
+        links.finish();
         Estimate {
             min_links: self.min_links,
             log_likelihood,
@@ -885,6 +985,11 @@ fn push_bounded<T>(v: &mut Vec<T>, x: T, cap: usize) {
     if v.len() > cap {
         v.drain(..v.len() - cap);
     }
+}
+
+/// The arc length at the middle of cell `c` of `bin_m`.
+fn cell_centre(c: usize, bin_m: f64) -> f64 {
+    (c as f64 + 0.5) * bin_m
 }
 
 /// Orders, bins and fits one frame; `None` when too little of the arm is seen.
@@ -1911,7 +2016,8 @@ mod tests {
                 vertices: vec![vertex(at + 2.0 * tol, 0.3, 0.9)],
             },
         ];
-        let mut memo = LinkMemo::default();
+        let mut cache = LinkCache::default();
+        let mut memo = LinkMemo::new(&mut cache);
         let h = est.hypothesis(2, Some(&[20]), 0.45, &mut memo);
         assert_eq!(h.links.len(), 2);
         // Base to joint: the fits 0 and 1 (0.20 and 0.22 m), median and MAD.
@@ -2235,6 +2341,52 @@ mod tests {
         assert_eq!(est.fits.last().map(|f| f.index), Some(11), "the newest fit is kept");
         // The corner record behind the count still holds every frame.
         assert_eq!(est.cells.visible.iter().copied().max(), Some(12));
+    }
+
+    #[test]
+    fn links_kept_across_frames_match_a_rescan_of_the_kept_fits() {
+        let mut cfg = crate::config::Config::default().geometric;
+        cfg.history_frames = 4;
+        let mut est = GeometricEstimator::new(cfg, [2, 6]);
+        let support = Plane {
+            normal: [0.0, 0.0, 1.0],
+            offset: 0.0,
+        };
+        let mut links_seen = 0;
+        for index in 0..14usize {
+            // The bend changes frame to frame, so the fits measure different lengths and
+            // the oldest leave the history from frame 4 on.
+            let pts = bent_arm_seen_from_the_side(30.0 + 4.0 * index as f64);
+            est.observe(&ArmFrame {
+                index,
+                time_s: index as f64 / 30.0,
+                points: &pts,
+                skeleton: &[],
+                support: Some(support),
+            });
+            let kept = est.estimate();
+            links_seen = links_seen.max(est.links.borrow().links.len());
+            let rescan = GeometricEstimator {
+                links: Default::default(),
+                ..est.clone()
+            };
+            assert_eq!(kept.hypotheses, rescan.estimate().hypotheses, "frame {index}");
+            for l in est.links.borrow().links.values() {
+                assert_eq!(l.per_fit.len(), est.fits.len(), "frame {index}");
+            }
+        }
+        assert!(
+            est.fits.len() == 4 && links_seen > 0,
+            "{} fits, {links_seen} links",
+            est.fits.len()
+        );
+        let two = est
+            .estimate()
+            .hypotheses
+            .into_iter()
+            .find(|h| h.link_count == 2)
+            .unwrap();
+        assert!(two.links.iter().all(|l| l.sigma_m != ARC_ONLY_SIGMA_M), "{two:?}");
     }
 
     #[test]
