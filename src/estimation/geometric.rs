@@ -394,6 +394,8 @@ impl GeometricEstimator {
         // last joint is at c. Sums and products are `add` and `times(x, c)` (x with a
         // joint at cell c); `near(x, p, c)` joins a last joint at p to one at c within the
         // reach, and is the identity wherever `plain(c)`; flat, row c at c·w.
+        // `total` sums the terms of one reach window at once (in log space one logarithm a
+        // window, where pairwise `add` would take one a term).
         #[allow(clippy::too_many_arguments)]
         fn run(
             m: usize,
@@ -401,6 +403,7 @@ impl GeometricEstimator {
             (lo, hi, gap, reach): (usize, usize, usize, usize),
             (zero, one): (f64, f64),
             add: impl Fn(f64, f64) -> f64,
+            total: impl Fn(&[f64]) -> f64,
             times: impl Fn(f64, usize) -> f64,
             near: impl Fn(f64, usize, usize) -> f64,
             plain: impl Fn(usize) -> bool,
@@ -408,6 +411,7 @@ impl GeometricEstimator {
             let w = k_max + 1;
             let mut f = vec![zero; (m + 1) * w];
             let mut g = vec![zero; m * w];
+            let mut terms = Vec::with_capacity(reach + 1);
             for row in f.chunks_exact_mut(w) {
                 row[0] = one;
             }
@@ -427,13 +431,12 @@ impl GeometricEstimator {
                         } else {
                             // Predecessors beyond the reach, then those within it.
                             let first = (c + 1).saturating_sub(reach);
-                            let mut x = f[first * w + k - 1];
+                            terms.clear();
+                            terms.push(f[first * w + k - 1]);
                             if c >= gap {
-                                for p in first..=c - gap {
-                                    x = add(x, near(g[p * w + k - 1], p, c));
-                                }
+                                terms.extend((first..=c - gap).map(|p| near(g[p * w + k - 1], p, c)));
                             }
-                            x
+                            total(&terms)
                         };
                         times(before, c)
                     } else {
@@ -452,6 +455,7 @@ impl GeometricEstimator {
             shape,
             (f64::NEG_INFINITY, 0.0),
             log_add,
+            log_sum_exp,
             |x, c| x + ratios[c],
             |x, p, c| x - pair_penalty(excess, p, c),
             |c| excess.get(c).is_none_or(|&e| e == 0.0),
@@ -464,6 +468,7 @@ impl GeometricEstimator {
             shape,
             (0.0, 1.0),
             |a, b| a + b,
+            |xs| xs.iter().sum(),
             |x, _| x,
             |x, _, _| x,
             |_| true,
@@ -1840,6 +1845,22 @@ fn log_add(a: f64, b: f64) -> f64 {
     hi + (lo - hi).exp().ln_1p()
 }
 
+/// ln Σ e^x over `xs` (-inf for none): the largest term plus the log of the others'
+/// share of it, one exp a term and one log in all. Terms more than 40 nats below the
+/// largest add under e^-40 each and are left out.
+fn log_sum_exp(xs: &[f64]) -> f64 {
+    if xs.iter().any(|x| x.is_nan()) {
+        return f64::NAN;
+    }
+    let top = xs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    if !top.is_finite() {
+        // All -inf (nothing), or +inf among them.
+        return xs.iter().copied().fold(f64::NEG_INFINITY, log_add);
+    }
+    let rest: f64 = xs.iter().map(|&x| x - top).filter(|&d| d >= -40.0).map(f64::exp).sum();
+    top + rest.ln()
+}
+
 /// ln B(a, b) for a, b ≥ 1 (Stirling series on ln Γ; error below 1e-8 there).
 fn ln_beta(a: f64, b: f64) -> f64 {
     ln_gamma(a) + ln_gamma(b) - ln_gamma(a + b)
@@ -1980,6 +2001,31 @@ mod tests {
         assert_eq!(log_add(f64::NEG_INFINITY, -2.0), -2.0);
         assert_eq!(log_add(-2.0, f64::NEG_INFINITY), -2.0);
         assert!(log_add(f64::NAN, 1.0).is_nan() && log_add(1.0, f64::NAN).is_nan());
+    }
+
+    #[test]
+    fn a_window_sums_in_log_space_as_pairwise_log_adds_do() {
+        use crate::rng::Draw;
+        let mut rng = crate::rng::stream(5, 0);
+        for n in 1..=14 {
+            for _ in 0..50 {
+                // Spread over 120 nats, so that some terms fall past the 40-nat cut.
+                let xs: Vec<f64> = (0..n).map(|_| rng.uniform(-60.0, 60.0)).collect();
+                let pairwise = xs.iter().copied().fold(f64::NEG_INFINITY, log_add);
+                let at_once = log_sum_exp(&xs);
+                assert!(
+                    (at_once - pairwise).abs() <= 1e-12 * pairwise.abs().max(1.0),
+                    "{xs:?}: {at_once} {pairwise}"
+                );
+            }
+        }
+        let ninf = f64::NEG_INFINITY;
+        assert_eq!(log_sum_exp(&[]), ninf);
+        assert_eq!(log_sum_exp(&[ninf, ninf]), ninf);
+        assert_eq!(log_sum_exp(&[ninf, -3.0]), -3.0);
+        assert!((log_sum_exp(&[0.0, 0.0]) - 2f64.ln()).abs() < 1e-15);
+        assert_eq!(log_sum_exp(&[1.0, f64::INFINITY]), f64::INFINITY);
+        assert!(log_sum_exp(&[1.0, f64::NAN, 2.0]).is_nan());
     }
 
     #[test]
