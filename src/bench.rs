@@ -433,6 +433,8 @@ pub struct EstimateBench {
     pub frame_ms_p90: f64,
     /// Every part's `observe` alone (the per-frame fit), median, ms.
     pub observe_ms_median: f64,
+    /// Every part's `estimate` alone (counts, placements, hypotheses), median, ms.
+    pub estimate_ms_median: f64,
     /// `Belief::fuse` alone, median, µs.
     pub fuse_us_median: f64,
 }
@@ -443,7 +445,7 @@ impl EstimateBench {
         format!(
             "{} + belief, {} frames of one arm in sequences of {} timed after the first {} ({:.0} points each on average), 1 core\n\
              frame (observe + estimate + fuse): median {:.3} ms, p90 {:.3} ms\n\
-             observe alone: median {:.3} ms; belief fuse alone: median {:.1} µs\n",
+             observe alone: median {:.3} ms; estimate alone: median {:.3} ms; belief fuse alone: median {:.1} µs\n",
             self.estimators,
             self.frames,
             self.sequence_frames,
@@ -452,6 +454,7 @@ impl EstimateBench {
             self.frame_ms_median,
             self.frame_ms_p90,
             self.observe_ms_median,
+            self.estimate_ms_median,
             self.fuse_us_median
         )
     }
@@ -484,7 +487,7 @@ pub fn run_estimate(
         .pop()
         .ok_or_else(|| Error::Config(format!("no estimator in {estimators:?}")))?;
     let (mut frame_ms, mut fuse_us) = (Vec::with_capacity(frames), Vec::with_capacity(frames));
-    let mut observe_ms = Vec::with_capacity(frames);
+    let (mut observe_ms, mut estimate_ms) = (Vec::with_capacity(frames), Vec::with_capacity(frames));
     let mut points = 0usize;
     let mut seed = 0u64;
     let mut skeletoniser = Skeletoniser::new(cfg.skeleton.clone());
@@ -524,6 +527,7 @@ pub fn run_estimate(
             if f >= settle_frames {
                 points += pts.len();
                 observe_ms.push((to - t0).as_secs_f64() * 1e3);
+                estimate_ms.push((t1 - to).as_secs_f64() * 1e3);
                 frame_ms.push((t2 - t0).as_secs_f64() * 1e3);
                 fuse_us.push((t2 - t1).as_secs_f64() * 1e6);
             }
@@ -540,6 +544,7 @@ pub fn run_estimate(
         frame_ms_median: median(&mut frame_ms),
         frame_ms_p90: percentile(&mut frame_ms, 0.9),
         observe_ms_median: median(&mut observe_ms),
+        estimate_ms_median: median(&mut estimate_ms),
         fuse_us_median: median(&mut fuse_us),
     })
 }

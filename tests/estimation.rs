@@ -159,9 +159,14 @@ fn the_estimate_bench_times_the_spec_it_is_given_and_names_a_bad_one() {
     assert_eq!((b.estimators.as_str(), b.frames, b.sequences), ("geometric", 30, 1));
     assert!(b.points_mean > 100.0, "{b:?}");
     assert!(b.frame_ms_median.is_finite() && b.frame_ms_median > 0.0, "{b:?}");
-    // Each frame's observe is part of its whole, so the medians keep that order.
+    // Each frame's observe and estimate are parts of its whole, so the medians keep that
+    // order.
     assert!(
         b.observe_ms_median <= b.frame_ms_median && b.frame_ms_median <= b.frame_ms_p90,
+        "{b:?}"
+    );
+    assert!(
+        b.estimate_ms_median > 0.0 && b.estimate_ms_median <= b.frame_ms_median,
         "{b:?}"
     );
     // A fused spec with a weight, one part reading the k-means skeleton the bench makes.
