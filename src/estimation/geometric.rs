@@ -2204,6 +2204,20 @@ mod tests {
         (tube(&corners, 0.03), corners[3])
     }
 
+    /// Frame `index` of 30 Hz showing `pts` standing on the plane z = 0, folded into `est`.
+    fn observe_on_the_plane(est: &mut GeometricEstimator, index: usize, pts: &[P]) {
+        est.observe(&ArmFrame {
+            index,
+            time_s: index as f64 / 30.0,
+            points: pts,
+            skeleton: &[],
+            support: Some(Plane {
+                normal: [0.0, 0.0, 1.0],
+                offset: 0.0,
+            }),
+        });
+    }
+
     /// The side of a tube along `axis` that a camera off to the side sees: points whose
     /// outward normal faces it.
     fn seen_from_the_side(axis: &[V]) -> Vec<P> {
@@ -2368,18 +2382,8 @@ mod tests {
         cfg.history_frames = 5;
         let mut est = GeometricEstimator::new(cfg, [2, 6]);
         let (pts, _) = arm_touching_the_plane();
-        let support = Plane {
-            normal: [0.0, 0.0, 1.0],
-            offset: 0.0,
-        };
         for index in 0..12 {
-            est.observe(&ArmFrame {
-                index,
-                time_s: index as f64 / 30.0,
-                points: &pts,
-                skeleton: &[],
-                support: Some(support),
-            });
+            observe_on_the_plane(&mut est, index, &pts);
         }
         assert_eq!(est.frames, 12);
         assert_eq!(est.fits.len(), 5, "fits beyond the history are dropped");
@@ -2394,22 +2398,12 @@ mod tests {
         let mut cfg = crate::config::Config::default().geometric;
         cfg.history_frames = 4;
         let mut est = GeometricEstimator::new(cfg, [2, 6]);
-        let support = Plane {
-            normal: [0.0, 0.0, 1.0],
-            offset: 0.0,
-        };
         let mut links_seen = 0;
-        for index in 0..14usize {
+        for index in 0..14 {
             // The bend changes frame to frame, so the fits measure different lengths and
             // the oldest leave the history from frame 4 on.
             let pts = bent_arm_seen_from_the_side(30.0 + 4.0 * index as f64);
-            est.observe(&ArmFrame {
-                index,
-                time_s: index as f64 / 30.0,
-                points: &pts,
-                skeleton: &[],
-                support: Some(support),
-            });
+            observe_on_the_plane(&mut est, index, &pts);
             let kept = est.estimate();
             links_seen = links_seen.max(est.links.borrow().links.len());
             let rescan = GeometricEstimator {
