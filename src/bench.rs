@@ -433,7 +433,7 @@ pub struct EstimateBench {
     pub frame_ms_p90: f64,
     /// Every part's `observe` alone (the per-frame fit), median, ms.
     pub observe_ms_median: f64,
-    /// Every part's `estimate` alone (counts, placements, hypotheses), median, ms.
+    /// Every part's `estimate` alone, median, ms.
     pub estimate_ms_median: f64,
     /// `Belief::fuse` alone, median, µs.
     pub fuse_us_median: f64,

@@ -48,6 +48,10 @@ pub fn quantile_sorted(sorted: &[f64], q: f64) -> Option<f64> {
 /// shrink toward `m` on its left and grow away from it on its right, so the two runs merge
 /// in order and only the first half of them is read.
 pub fn median_deviation_sorted(sorted: &[f64], m: f64) -> Option<f64> {
+    if m.is_infinite() {
+        // Values equal to m deviate by NaN (∞ − ∞), which `median` drops; all others by ∞.
+        return sorted.iter().any(|&x| x != m).then_some(f64::INFINITY);
+    }
     let last = sorted.len().checked_sub(1)?;
     let pos = 0.5 * last as f64;
     let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
@@ -145,6 +149,20 @@ mod tests {
                     "n {n} {v:?}"
                 );
             }
+        }
+        // Medians at an infinity: its equals deviate by NaN, which the median drops.
+        let inf = f64::INFINITY;
+        for v in [
+            vec![1.0, inf, inf],
+            vec![-0.02, inf],
+            vec![-inf, -inf, 1.0],
+            vec![inf],
+            vec![inf, inf],
+        ] {
+            let m = median(&v).unwrap();
+            let dev: Vec<f64> = v.iter().map(|x| (x - m).abs()).collect();
+            let want = median(&dev).map(f64::to_bits);
+            assert_eq!(median_deviation_sorted(&v, m).map(f64::to_bits), want, "{v:?}");
         }
         assert_eq!(quantile_sorted(&[], 0.5), None);
         assert_eq!(median_deviation_sorted(&[], 0.0), None);

@@ -124,7 +124,7 @@ pub struct GeometricEstimator {
     evidence: Priors,
     /// Joint matches and link lengths over the kept fits, shared by successive estimates
     /// (in a cell because `estimate` reads the estimator; `fold` steps it on).
-    links: std::cell::RefCell<LinkCache>,
+    link_cache: std::cell::RefCell<LinkCache>,
 }
 
 /// The Beta-Binomial evidence of a cell's counts under each configured prior.
@@ -186,7 +186,7 @@ impl GeometricEstimator {
             recent: VecDeque::new(),
             onset_frames: 0,
             evidence: Priors::new(&cfg),
-            links: Default::default(),
+            link_cache: Default::default(),
             cfg,
         }
     }
@@ -468,6 +468,7 @@ impl GeometricEstimator {
             shape,
             (0.0, 1.0),
             |a, b| a + b,
+            // Unused: every cell is plain in the count.
             |xs| xs.iter().sum(),
             |x, _| x,
             |x, _, _| x,
@@ -641,10 +642,17 @@ impl GeometricEstimator {
         while self.recent.len() > lag {
             self.recent.pop_front();
         }
-        let full = self.fits.len() >= self.cfg.history_frames.max(1);
+        self.keep_fit(fit);
+    }
+
+    /// Keeps `fit` for the lengths, the oldest leaving past the history, and steps the
+    /// link cache on in step.
+    fn keep_fit(&mut self, fit: FrameFit) {
         let (bin, tol) = (self.cfg.bin_m, self.cfg.match_tolerance_m);
-        self.links.get_mut().advance(bin, tol, &fit, full);
+        let cache = self.link_cache.get_mut();
+        cache.advance(bin, tol, &fit);
         push_bounded(&mut self.fits, fit, self.cfg.history_frames);
+        cache.keep_last(self.fits.len());
     }
 }
 
@@ -739,8 +747,12 @@ impl Lengths {
     fn pop_front(&mut self) {
         if let Some(Some(x)) = self.per_fit.pop_front() {
             self.measured -= 1;
-            if let Ok(at) = self.sorted.binary_search_by(|y| y.total_cmp(&x)) {
-                self.sorted.remove(at);
+            // Equal under `total_cmp` is the same bits: any one of equal values will do.
+            match self.sorted.binary_search_by(|y| y.total_cmp(&x)) {
+                Ok(at) => {
+                    self.sorted.remove(at);
+                }
+                Err(_) => debug_assert!(x.is_nan(), "{x} left the lengths but was not among them"),
             }
         }
     }
@@ -757,13 +769,10 @@ impl Lengths {
 }
 
 impl LinkCache {
-    /// Steps every kept series past one more fit, the oldest leaving when `drop_oldest`.
-    fn advance(&mut self, bin_m: f64, tol: f64, fit: &FrameFit, drop_oldest: bool) {
+    /// Extends every kept series by what one more fit shows.
+    fn advance(&mut self, bin_m: f64, tol: f64, fit: &FrameFit) {
         let LinkCache { cells, links } = self;
         for (&c, m) in cells.iter_mut() {
-            if drop_oldest {
-                m.pop_front();
-            }
             m.push_back(match_at(fit, cell_centre(c, bin_m), tol));
         }
         let newest = |e: End| match e {
@@ -771,10 +780,24 @@ impl LinkCache {
             End::Base | End::Tip => None,
         };
         for (&(a, b), l) in links.iter_mut() {
-            if drop_oldest {
+            l.push(length_in(fit, (a, newest(a).as_ref()), (b, newest(b).as_ref())));
+        }
+    }
+
+    /// Drops the oldest entries of every series until each holds `n`, the fits kept: the
+    /// series then line up with the fits whatever rule let the fits go.
+    fn keep_last(&mut self, n: usize) {
+        for m in self.cells.values_mut() {
+            while m.len() > n {
+                m.pop_front();
+            }
+            debug_assert_eq!(m.len(), n, "a cell's matches out of step with the fits");
+        }
+        for l in self.links.values_mut() {
+            while l.per_fit.len() > n {
                 l.pop_front();
             }
-            l.push(length_in(fit, (a, newest(a).as_ref()), (b, newest(b).as_ref())));
+            debug_assert_eq!(l.per_fit.len(), n, "a link's lengths out of step with the fits");
         }
     }
 }
@@ -784,8 +807,9 @@ impl LinkCache {
 #[derive(Debug)]
 struct LinkMemo<'c> {
     cache: &'c mut LinkCache,
-    used_cells: Vec<usize>,
-    used_links: Vec<(End, End)>,
+    /// The keys this estimate used (a few dozen: a list serves), and what it read of each.
+    used_cells: Vec<(usize, Option<JointEstimate>)>,
+    used_links: Vec<((End, End), LinkEstimate)>,
 }
 
 impl<'c> LinkMemo<'c> {
@@ -800,9 +824,6 @@ impl<'c> LinkMemo<'c> {
     /// The vertex each of `est`'s kept fits located in cell `c` (nearest within
     /// `match_tolerance_m`), in the fits' order.
     fn matches(&mut self, est: &GeometricEstimator, c: usize) -> &VecDeque<Option<Vertex>> {
-        if !self.used_cells.contains(&c) {
-            self.used_cells.push(c);
-        }
         self.cache.cells.entry(c).or_insert_with(|| {
             let (a, tol) = (est.cell_arc(c), est.cfg.match_tolerance_m);
             est.fits.iter().map(|fit| match_at(fit, a, tol)).collect()
@@ -812,6 +833,9 @@ impl<'c> LinkMemo<'c> {
     /// The joint in cell `c`: where and about which axis the last fit that located it saw
     /// it, and the range its bend covered; `None` if no kept fit located it.
     fn joint(&mut self, est: &GeometricEstimator, c: usize) -> Option<JointEstimate> {
+        if let Some((_, j)) = self.used_cells.iter().find(|u| u.0 == c) {
+            return *j;
+        }
         let mut joint: Option<JointEstimate> = None;
         for (fit, v) in est.fits.iter().zip(self.matches(est, c)) {
             let Some(v) = v else { continue };
@@ -828,19 +852,21 @@ impl<'c> LinkMemo<'c> {
             e.range_rad = [e.range_rad[0].min(v.bend), e.range_rad[1].max(v.bend)];
             e.frames += 1;
         }
+        self.used_cells.push((c, joint));
         joint
     }
 
     /// The link from `a` to `b`: the median of the lengths measured in the kept fits that
     /// located both ends, else the arc between them.
     fn link(&mut self, est: &GeometricEstimator, a: End, b: End, tip_arc: f64) -> LinkEstimate {
+        if let Some((_, l)) = self.used_links.iter().find(|u| u.0 == (a, b)) {
+            return *l;
+        }
+        // Both ends' cells are kept while the link is: `finish` keeps a link's cells.
         for e in [a, b] {
             if let End::Joint(c) = e {
                 self.matches(est, c);
             }
-        }
-        if !self.used_links.contains(&(a, b)) {
-            self.used_links.push((a, b));
         }
         let LinkCache { cells, links } = &mut *self.cache;
         let lengths = links.entry((a, b)).or_insert_with(|| {
@@ -851,12 +877,12 @@ impl<'c> LinkMemo<'c> {
             let (ma, mb) = (of(a), of(b));
             let mut l = Lengths::default();
             for (i, fit) in est.fits.iter().enumerate() {
-                let (va, vb) = (ma.and_then(|d| d[i].as_ref()), mb.and_then(|d| d[i].as_ref()));
+                let (va, vb) = (ma.and_then(|d| d.get(i)?.as_ref()), mb.and_then(|d| d.get(i)?.as_ref()));
                 l.push(length_in(fit, (a, va), (b, vb)));
             }
             l
         });
-        lengths.estimate().unwrap_or_else(|| {
+        let link = lengths.estimate().unwrap_or_else(|| {
             // Where the link starts along the arc (a link never starts at the tip, nor ends
             // at the base); the tip's arc is at least the last joint's.
             let start = match a {
@@ -871,14 +897,22 @@ impl<'c> LinkMemo<'c> {
                 length_m: (end - start).max(0.0),
                 sigma_m: ARC_ONLY_SIGMA_M,
             }
-        })
+        });
+        self.used_links.push(((a, b), link));
+        link
     }
 
-    /// Drops from the cache what this estimate did not use.
+    /// Drops from the cache what this estimate did not use: a kept link's cells stay.
     fn finish(self) {
-        let (cells, links) = (self.used_cells, self.used_links);
-        self.cache.cells.retain(|c, _| cells.contains(c));
-        self.cache.links.retain(|l, _| links.contains(l));
+        let (used_cells, used_links) = (self.used_cells, self.used_links);
+        let kept_cell = |c: &usize| {
+            used_cells.iter().any(|u| u.0 == *c)
+                || used_links
+                    .iter()
+                    .any(|((a, b), _)| [a, b].iter().any(|e| **e == End::Joint(*c)))
+        };
+        self.cache.cells.retain(|c, _| kept_cell(c));
+        self.cache.links.retain(|l, _| used_links.iter().any(|u| u.0 == *l));
     }
 }
 
@@ -931,7 +965,7 @@ impl Estimator for GeometricEstimator {
         let placements = self.best_placements(&ratios, &excess, k_max);
         // One tip for every hypothesis.
         let tip_arc = median(&self.tip_arcs).unwrap_or(self.arc_max);
-        let mut cache = self.links.borrow_mut();
+        let mut cache = self.link_cache.borrow_mut();
         let mut links = LinkMemo::new(&mut cache);
         let hypotheses = (0..k as u32)
             .map(|i| {
@@ -2394,6 +2428,74 @@ mod tests {
     }
 
     #[test]
+    fn the_link_cache_matches_a_rebuild_whatever_each_estimate_reads() {
+        use crate::rng::Draw;
+        let mut rng = crate::rng::stream(3, 0);
+        let bin = crate::config::Config::default().geometric.bin_m;
+        let ends = [End::Base, End::Joint(20), End::Joint(40), End::Joint(60), End::Tip];
+        for history in [1, 4] {
+            let mut cfg = crate::config::Config::default().geometric;
+            cfg.history_frames = history;
+            let mut est = GeometricEstimator::new(cfg, [2, 6]);
+            for index in 0..40 {
+                // Each fit finds some of the three joints, near their cells, and the base
+                // and the tip only now and then.
+                let mut vertices = Vec::new();
+                for (k, c) in [20.5, 40.5, 60.5].into_iter().enumerate() {
+                    if rng.uniform(0.0, 1.0) < 0.7 {
+                        let s = c * bin + rng.uniform(-0.03, 0.03);
+                        let pos = V::new(rng.uniform(-0.01, 0.01), 0.0, 0.2 * (k + 1) as f64);
+                        vertices.push(Vertex {
+                            s,
+                            pos,
+                            bend: rng.uniform(0.2, 1.0),
+                            axis: V::x(),
+                        });
+                    }
+                }
+                let coin = |rng: &mut crate::rng::SimRng| rng.uniform(0.0, 1.0) < 0.8;
+                let fit = FrameFit {
+                    index,
+                    base: coin(&mut rng).then(V::zeros),
+                    tip: coin(&mut rng).then(|| (0.8, V::new(0.0, 0.0, 0.8 + rng.uniform(0.0, 0.01)))),
+                    vertices,
+                };
+                est.keep_fit(fit);
+                // Each estimate reads a few links and joints, so keys leave and come back.
+                let reads: Vec<(End, End)> = (0..3)
+                    .map(|_| {
+                        let i = rng.int_in(0, 3);
+                        (ends[i], ends[rng.int_in(i + 1, 4)])
+                    })
+                    .collect();
+                let mut kept = est.link_cache.borrow_mut();
+                let mut memo = LinkMemo::new(&mut kept);
+                let mut fresh = LinkCache::default();
+                let mut rebuilt = LinkMemo::new(&mut fresh);
+                for &(a, b) in &reads {
+                    let (x, y) = (memo.link(&est, a, b, 0.8), rebuilt.link(&est, a, b, 0.8));
+                    assert_eq!(format!("{x:?}"), format!("{y:?}"), "history {history} frame {index}");
+                    if let End::Joint(c) = a {
+                        let (x, y) = (memo.joint(&est, c), rebuilt.joint(&est, c));
+                        assert_eq!(format!("{x:?}"), format!("{y:?}"), "history {history} frame {index}");
+                    }
+                }
+                memo.finish();
+                for m in kept.cells.values() {
+                    assert_eq!(m.len(), est.fits.len());
+                }
+                for l in kept.links.values() {
+                    assert_eq!(
+                        (l.per_fit.len(), l.measured),
+                        (est.fits.len(), l.per_fit.iter().flatten().count())
+                    );
+                }
+            }
+            assert_eq!(est.fits.len(), history);
+        }
+    }
+
+    #[test]
     fn links_kept_across_frames_match_a_rescan_of_the_kept_fits() {
         let mut cfg = crate::config::Config::default().geometric;
         cfg.history_frames = 4;
@@ -2405,13 +2507,13 @@ mod tests {
             let pts = bent_arm_seen_from_the_side(30.0 + 4.0 * index as f64);
             observe_on_the_plane(&mut est, index, &pts);
             let kept = est.estimate();
-            links_seen = links_seen.max(est.links.borrow().links.len());
+            links_seen = links_seen.max(est.link_cache.borrow().links.len());
             let rescan = GeometricEstimator {
-                links: Default::default(),
+                link_cache: Default::default(),
                 ..est.clone()
             };
             assert_eq!(kept.hypotheses, rescan.estimate().hypotheses, "frame {index}");
-            for l in est.links.borrow().links.values() {
+            for l in est.link_cache.borrow().links.values() {
                 assert_eq!(l.per_fit.len(), est.fits.len(), "frame {index}");
             }
         }
