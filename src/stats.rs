@@ -7,8 +7,7 @@ pub fn quantile(values: &[f64], q: f64) -> Option<f64> {
     if v.is_empty() {
         return None;
     }
-    let pos = q.clamp(0.0, 1.0) * (v.len() - 1) as f64;
-    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
+    let (pos, lo, hi) = rank(v.len() - 1, q);
     // Two order statistics are selected, not the whole slice sorted: the estimators take
     // several medians of a few hundred lengths every frame.
     let (_, &mut a, above) = v.select_nth_unstable_by(lo, f64::total_cmp);
@@ -16,10 +15,24 @@ pub fn quantile(values: &[f64], q: f64) -> Option<f64> {
         return Some(a);
     }
     let b = above.iter().copied().min_by(f64::total_cmp).unwrap_or(a);
+    Some(between(a, b, pos - lo as f64))
+}
+
+/// Where the `q` quantile of `last + 1` ordered values sits: its fractional rank and the
+/// order statistics either side of it.
+fn rank(last: usize, q: f64) -> (f64, usize, usize) {
+    let pos = q.clamp(0.0, 1.0) * last as f64;
+    (pos, pos.floor() as usize, pos.ceil() as usize)
+}
+
+/// The point `frac` of the way from order statistic `a` to the next one, `b`; `b` when
+/// either is infinite (an interpolation there would be NaN or hide the infinity).
+fn between(a: f64, b: f64, frac: f64) -> f64 {
     if a.is_infinite() || b.is_infinite() {
-        return Some(b);
+        b
+    } else {
+        a + frac * (b - a)
     }
-    Some(a + (pos - lo as f64) * (b - a))
 }
 
 /// Median (the 0.5 quantile).
@@ -30,17 +43,9 @@ pub fn median(values: &[f64]) -> Option<f64> {
 /// `quantile` of values already in `total_cmp` order with no NaN among them, to the bit,
 /// without selecting: for a series kept sorted as it changes.
 pub fn quantile_sorted(sorted: &[f64], q: f64) -> Option<f64> {
-    let last = sorted.len().checked_sub(1)?;
-    let pos = q.clamp(0.0, 1.0) * last as f64;
-    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
+    let (pos, lo, hi) = rank(sorted.len().checked_sub(1)?, q);
     let (a, b) = (sorted[lo], sorted[hi]);
-    if lo == hi {
-        return Some(a);
-    }
-    if a.is_infinite() || b.is_infinite() {
-        return Some(b);
-    }
-    Some(a + (pos - lo as f64) * (b - a))
+    Some(if lo == hi { a } else { between(a, b, pos - lo as f64) })
 }
 
 /// The median of `|x - m|` over values in `total_cmp` order with no NaN (`median` of the
@@ -52,9 +57,7 @@ pub fn median_deviation_sorted(sorted: &[f64], m: f64) -> Option<f64> {
         // Values equal to m deviate by NaN (∞ − ∞), which `median` drops; all others by ∞.
         return sorted.iter().any(|&x| x != m).then_some(f64::INFINITY);
     }
-    let last = sorted.len().checked_sub(1)?;
-    let pos = 0.5 * last as f64;
-    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
+    let (pos, lo, hi) = rank(sorted.len().checked_sub(1)?, 0.5);
     let split = sorted.partition_point(|&x| x < m);
     // The next deviation on each side: left of `l`, and at `r`.
     let (mut l, mut r) = (split, split);
@@ -81,13 +84,7 @@ pub fn median_deviation_sorted(sorted: &[f64], m: f64) -> Option<f64> {
             a = d;
         }
         if k == hi {
-            if lo == hi {
-                return Some(a);
-            }
-            if a.is_infinite() || d.is_infinite() {
-                return Some(d);
-            }
-            return Some(a + (pos - lo as f64) * (d - a));
+            return Some(if lo == hi { a } else { between(a, d, pos - lo as f64) });
         }
     }
     None

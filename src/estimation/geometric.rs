@@ -807,7 +807,8 @@ impl LinkCache {
 #[derive(Debug)]
 struct LinkMemo<'c> {
     cache: &'c mut LinkCache,
-    /// The keys this estimate used (a few dozen: a list serves), and what it read of each.
+    /// The joints and the links this estimate read, with what it read of each (a few
+    /// dozen: a list serves); a link's cells stay in the cache through the link.
     used_cells: Vec<(usize, Option<JointEstimate>)>,
     used_links: Vec<((End, End), LinkEstimate)>,
 }
