@@ -12,7 +12,9 @@ use serde::{Deserialize, Serialize};
 use crate::estimation::{Estimate, Hypothesis, LinkEstimate};
 
 /// Version of the belief wire format.
-pub const BELIEF_VERSION: u32 = 1;
+/// Version 2 numbers each joint (`joint`), so a chain with a joint left unlocated still
+/// says which link each located one bends.
+pub const BELIEF_VERSION: u32 = 2;
 
 /// Errors decoding or building a belief.
 #[derive(Debug, thiserror::Error)]
@@ -240,6 +242,17 @@ impl Belief {
             }
             if h.joints.len() > n.saturating_sub(1) as usize {
                 return bad(format!("hypothesis for {n} links has {} joints", h.joints.len()));
+            }
+            // Joint numbers rise strictly and name joints the chain has (j_0 .. j_{n-2}).
+            let mut next = 0;
+            for j in &h.joints {
+                if j.joint < next || j.joint + 1 >= n {
+                    return bad(format!(
+                        "hypothesis for {n} links has joint {} out of order or range",
+                        j.joint
+                    ));
+                }
+                next = j.joint + 1;
             }
             if h.links
                 .iter()

@@ -64,6 +64,13 @@ fn recovers_a_chain_from_noise_free_clouds() {
         if n == 3 {
             right += 1;
             let h = last.map_hypothesis();
+            // Each located joint says which one it is, in order (the belief's own check).
+            last.check().unwrap();
+            let numbers: Vec<u32> = h.joints.iter().map(|j| j.joint).collect();
+            assert!(
+                numbers.windows(2).all(|w| w[0] < w[1]) && numbers.iter().all(|&j| j < 2),
+                "{numbers:?}"
+            );
             errors.extend(h.links.iter().zip(lengths).map(|(e, t)| (e.length_m - t).abs()));
             totals.push((h.total_length() - lengths.iter().sum::<f64>()).abs());
         }
@@ -146,6 +153,25 @@ fn a_belief_round_trips_through_cbor_and_garbage_is_refused() {
     bad.version = 99;
     let err = Belief::from_cbor(&bad.to_cbor()).unwrap_err().to_string();
     assert!(err.contains("version 99"), "{err}");
+    // Joints name which joint they are: a number past the chain's, or out of order, is refused.
+    let joint = |joint: u32| morph::estimation::JointEstimate {
+        joint,
+        frame: 0,
+        position: [0.0, 0.0, 1.0],
+        axis: [1.0, 0.0, 0.0],
+        range_rad: [0.0, 0.5],
+        frames: 1,
+    };
+    let three = (3 - b.min_links) as usize;
+    let mut ok = b.clone();
+    ok.hypotheses[three].joints = vec![joint(1)];
+    assert_eq!(Belief::from_cbor(&ok.to_cbor()).unwrap(), ok);
+    for joints in [vec![joint(2)], vec![joint(1), joint(0)], vec![joint(0), joint(0)]] {
+        let mut bad = b.clone();
+        bad.hypotheses[three].joints = joints;
+        let err = Belief::from_cbor(&bad.to_cbor()).unwrap_err().to_string();
+        assert!(err.contains("out of order or range"), "{err}");
+    }
     let mut bad = b;
     bad.hypotheses.pop();
     let err = Belief::from_cbor(&bad.to_cbor()).unwrap_err().to_string();

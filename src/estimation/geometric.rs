@@ -588,7 +588,11 @@ impl GeometricEstimator {
         Hypothesis {
             link_count: n,
             links: ends.windows(2).map(|w| links.link(self, w[0], w[1], tip_arc)).collect(),
-            joints: cells.iter().filter_map(|&c| links.joint(self, c)).collect(),
+            joints: cells
+                .iter()
+                .enumerate()
+                .filter_map(|(i, &c)| links.joint(self, c).map(|j| JointEstimate { joint: i as u32, ..j }))
+                .collect(),
         }
     }
 
@@ -841,6 +845,8 @@ impl<'c> LinkMemo<'c> {
         for (fit, v) in est.fits.iter().zip(self.matches(est, c)) {
             let Some(v) = v else { continue };
             let e = joint.get_or_insert(JointEstimate {
+                // Which joint of a hypothesis a cell holds is set by the hypothesis.
+                joint: 0,
                 frame: fit.index,
                 position: v.pos.into(),
                 axis: v.axis.into(),

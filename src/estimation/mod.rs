@@ -52,6 +52,8 @@ pub struct LinkEstimate {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct JointEstimate {
+    /// Which joint of its hypothesis's chain this is: j_i sits between links i and i + 1.
+    pub joint: u32,
     /// Frame the position and axis refer to (the last one the joint was located in).
     pub frame: u32,
     /// Joint centre in the camera frame at `frame`, metres.
@@ -72,7 +74,9 @@ pub struct Hypothesis {
     pub link_count: u32,
     /// Links, base first (`link_count` of them).
     pub links: Vec<LinkEstimate>,
-    /// Joints, j_0 first (at most `link_count - 1`; empty when the estimator does not locate joints).
+    /// The joints located, by increasing `joint` (at most `link_count - 1`: one the estimator
+    /// could not locate is left out, and `joint` says which each one is; empty when the
+    /// estimator does not locate joints).
     pub joints: Vec<JointEstimate>,
 }
 

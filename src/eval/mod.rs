@@ -289,6 +289,8 @@ fn split_weight<'a>(part: &'a str, spec: &str) -> Result<(&'a str, f64)> {
 /// Errors of one located joint of a sequence's MAP hypothesis.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct JointError {
+    /// Which joint of the chain (j_i between links i and i + 1).
+    pub joint: u32,
     /// Distance to the true joint centre at the estimate's frame, metres.
     pub position_m: f64,
     /// Angle between estimated and true axis lines, degrees.
@@ -399,16 +401,18 @@ pub fn evaluate_sequence(
         .collect())
 }
 
-/// Errors of a hypothesis's joints against per-frame truth (joint i ↔ vertex i + 1).
+/// Errors of a hypothesis's located joints against per-frame truth (joint i ↔ vertex i + 1,
+/// by the estimate's own `joint` number, so a joint left unlocated shifts none of the rest).
 pub fn joint_errors(h: &crate::estimation::Hypothesis, truths: &[FrameTruth]) -> Vec<JointError> {
     h.joints
         .iter()
-        .enumerate()
-        .filter_map(|(i, j)| {
+        .filter_map(|j| {
+            let i = j.joint as usize;
             let t = truths.get(j.frame as usize)?;
             let centre = *t.vertices.get(i + 1)?;
             let axis = *t.joint_axes.get(i)?;
             Some(JointError {
+                joint: j.joint,
                 position_m: metrics::distance(j.position, centre),
                 axis_deg: metrics::line_angle_deg(j.axis, axis)?,
             })
@@ -481,6 +485,15 @@ pub struct SpecMetrics {
     pub joint_axis_error_median_deg: Option<f64>,
     /// Joints those medians are over.
     pub joints_located: usize,
+    /// 90th percentile of the same distances, metres: the median hides a misplaced joint.
+    pub joint_position_error_p90_m: Option<f64>,
+    /// Fraction of sequences whose MAP count is right and whose every joint is located within
+    /// [`JOINT_LOCATED_M`] of its true centre: right for the right reasons (a count can come
+    /// out right with one joint missed and a spurious one elsewhere). `null` for a spec that
+    /// locates no joints.
+    pub chain_located_accuracy: Option<f64>,
+    /// The same over the fully observable sequences.
+    pub observable_chain_located_accuracy: Option<f64>,
     /// Expected calibration error of the final MAP confidence, 10 bins.
     pub ece: Option<f64>,
     /// The ECE a perfectly calibrated belief would show on the same confidences and number
@@ -499,6 +512,20 @@ pub struct SpecMetrics {
     /// Accuracy on the fully observable sequences by how far their least-moved revolute
     /// joint moved ([`MOTION_BINS_DEG`]): a joint that never turns shows only its shape.
     pub observable_accuracy_by_least_motion: Vec<MotionBin>,
+}
+
+/// How near its true centre a joint must be located to count as found in
+/// `chain_located_accuracy`, metres: under half the shortest link of the paper's draw
+/// (0.1 m), so a joint within it is nearer its own centre than any other's.
+pub const JOINT_LOCATED_M: f64 = 0.05;
+
+impl SequenceOutcome {
+    /// Whether the MAP count is right and every joint is located within [`JOINT_LOCATED_M`].
+    pub fn chain_located(&self) -> bool {
+        self.map_count() == self.true_count
+            && self.joint_errors.len() + 1 == self.true_count as usize
+            && self.joint_errors.iter().all(|j| j.position_m <= JOINT_LOCATED_M)
+    }
 }
 
 /// Computes a spec's metrics from its outcomes.
@@ -547,6 +574,18 @@ pub fn spec_metrics(outcomes: &[SequenceOutcome], min_links: u32, max_links: u32
         .unzip();
     let n = outcomes.len();
     let frac = |k: usize| (n > 0).then(|| k as f64 / n as f64);
+    // A spec that never locates a joint has no located chains to speak of.
+    let located_share = |of: &mut dyn Iterator<Item = &SequenceOutcome>| -> Option<f64> {
+        if joint_pos.is_empty() {
+            return None;
+        }
+        let (mut k, mut m) = (0usize, 0usize);
+        for o in of {
+            m += 1;
+            k += o.chain_located() as usize;
+        }
+        (m > 0).then(|| k as f64 / m as f64)
+    };
     let link_count_accuracy = accuracy(&pred, &truth);
     let observable_fraction = frac(obs_truth.len());
     let median_total = finite(median(&total_errors));
@@ -569,6 +608,9 @@ pub fn spec_metrics(outcomes: &[SequenceOutcome], min_links: u32, max_links: u32
         joint_position_error_median_m: finite(median(&joint_pos)),
         joint_axis_error_median_deg: finite(median(&joint_axis)),
         joints_located: joint_pos.len(),
+        joint_position_error_p90_m: finite(quantile(&joint_pos, 0.9)),
+        chain_located_accuracy: located_share(&mut outcomes.iter()),
+        observable_chain_located_accuracy: located_share(&mut outcomes.iter().filter(|o| o.fully_observable)),
         ece: ece(&conf, &correct, ECE_BINS),
         ece_floor: ece_noise_floor(&conf, ECE_BINS, ECE_FLOOR_DRAWS, ECE_FLOOR_SEED),
         frames_to_confident_median: median_frames_to_confident(&to_conf),
@@ -851,6 +893,7 @@ mod tests {
             link_count: 2,
             links: Vec::new(),
             joints: vec![JointEstimate {
+                joint: 0,
                 frame: 1,
                 position: [0.0, 0.1, 11.0],
                 axis: [0.0, -1.0, 0.0],
@@ -961,5 +1004,75 @@ mod tests {
         assert_eq!(m.frames_to_confident_median, None);
         assert_eq!(m.confident_fraction, Some(0.5));
         assert_eq!(m.confusion[1], vec![0, 1, 1]);
+        // No spec here locates a joint: no located chains to speak of.
+        assert_eq!(m.chain_located_accuracy, None);
+    }
+
+    #[test]
+    fn a_chain_is_located_only_with_the_count_right_and_every_joint_near_its_centre() {
+        let located = |n: u32, errors: &[(u32, f64)], observable: bool| {
+            let mut b = Belief::uniform(0, 2, 4);
+            for (i, p) in b.posterior.iter_mut().enumerate() {
+                *p = if 2 + i as u32 == n { 0.8 } else { 0.1 };
+            }
+            SequenceOutcome {
+                id: 0,
+                true_count: n,
+                true_lengths: vec![0.4; n as usize],
+                fully_observable: observable,
+                least_motion_rad: None,
+                p_true: vec![0.8],
+                belief: b,
+                joint_errors: errors
+                    .iter()
+                    .map(|&(joint, position_m)| JointError {
+                        joint,
+                        position_m,
+                        axis_deg: 1.0,
+                    })
+                    .collect(),
+            }
+        };
+        let o = vec![
+            // Both joints within 5 cm: located.
+            located(3, &[(0, 0.01), (1, 0.049)], true),
+            // A joint 12 cm off (a spurious bend standing in for a missed one): not located.
+            located(3, &[(0, 0.01), (1, 0.12)], true),
+            // j_1 of three not located at all: not located, however near the others are.
+            located(4, &[(0, 0.01), (2, 0.01)], false),
+            // Two links, one joint, near its centre.
+            located(2, &[(0, 0.02)], true),
+        ];
+        let flags: Vec<bool> = o.iter().map(SequenceOutcome::chain_located).collect();
+        assert_eq!(flags, [true, false, false, true]);
+        let m = spec_metrics(&o, 2, 4);
+        assert_eq!(m.chain_located_accuracy, Some(0.5));
+        assert_eq!(m.observable_chain_located_accuracy, Some(2.0 / 3.0));
+        assert_eq!(m.joints_located, 7);
+        assert!(m.joint_position_error_p90_m.unwrap() > 0.049);
+    }
+
+    #[test]
+    fn joint_errors_pair_each_joint_by_its_number_when_one_before_it_is_missing() {
+        let truths = vec![FrameTruth {
+            vertices: vec![[0.0; 3], [0.0, 0.0, 1.0], [0.0, 0.0, 2.0], [0.0, 0.0, 3.0]],
+            joint_axes: vec![[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]],
+        }];
+        let h = Hypothesis {
+            link_count: 3,
+            links: Vec::new(),
+            // j_0 was not located; j_1 sits exactly at vertex 2 about its own axis.
+            joints: vec![JointEstimate {
+                joint: 1,
+                frame: 0,
+                position: [0.0, 0.0, 2.0],
+                axis: [0.0, 1.0, 0.0],
+                range_rad: [0.0, 1.0],
+                frames: 1,
+            }],
+        };
+        let e = joint_errors(&h, &truths);
+        assert_eq!(e.len(), 1);
+        assert_eq!((e[0].joint, e[0].position_m, e[0].axis_deg), (1, 0.0, 0.0));
     }
 }

@@ -11,7 +11,7 @@ use crate::error::{Error, Result};
 /// Schema name of the outcomes document.
 pub const SCHEMA: &str = "morph.eval.outcomes";
 /// Version of the outcomes document's layout.
-pub const VERSION: u32 = 2;
+pub const VERSION: u32 = 3;
 
 /// Every sequence's outcome under every spec.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -66,6 +66,10 @@ pub struct RowEstimate {
     /// Final posterior over the link count, from `min_links` up: enough to refit how
     /// estimators are weighted or tempered without replaying the corpus.
     pub posterior: Vec<f64>,
+    /// Where the MAP count is right: per joint j_0.., the distance of the located joint
+    /// from its true centre, metres (`null` where the joint was not located); empty when
+    /// the count is wrong or no joint was located.
+    pub joint_position_errors_m: Vec<Option<f64>>,
 }
 
 impl OutcomesDocument {
@@ -112,6 +116,13 @@ impl OutcomesDocument {
                             link_lengths_m: s.belief.map_hypothesis().links.iter().map(|l| l.length_m).collect(),
                             min_links: s.belief.min_links,
                             posterior: s.belief.posterior.clone(),
+                            joint_position_errors_m: if s.joint_errors.is_empty() {
+                                Vec::new()
+                            } else {
+                                (0..s.true_count.saturating_sub(1))
+                                    .map(|j| s.joint_errors.iter().find(|e| e.joint == j).map(|e| e.position_m))
+                                    .collect()
+                            },
                         }
                     })
                     .collect(),
@@ -198,6 +209,7 @@ mod tests {
                     link_lengths_m: vec![0.31, 0.24, 0.41],
                     min_links: 2,
                     posterior: vec![0.1, 0.875, 0.025, 0.0, 0.0],
+                    joint_position_errors_m: vec![Some(0.012), None],
                 }],
             }],
         }
@@ -217,8 +229,8 @@ mod tests {
         d.schema = "morph.corpus.manifest".into();
         assert!(err(&d.to_json().unwrap()).contains("schema is \"morph.corpus.manifest\""));
         let mut d = doc();
-        d.version = 1;
-        assert!(err(&d.to_json().unwrap()).contains("version 1 is not the supported 2"));
+        d.version = 2;
+        assert!(err(&d.to_json().unwrap()).contains("version 2 is not the supported 3"));
         let mut d = doc();
         d.sequences[0].estimates[0].posterior[1] = 0.5;
         assert!(err(&d.to_json().unwrap()).contains("sequence 3, spec \"geometric\": posterior"));
