@@ -204,6 +204,14 @@ impl Belief {
 
     /// Decodes CBOR, rejecting other versions and inconsistent beliefs.
     pub fn from_cbor(bytes: &[u8]) -> Result<Self, BeliefError> {
+        // The version first, on its own: a belief of another version has another shape, and
+        // should be refused for its version, not for the first field that differs.
+        #[derive(Deserialize)]
+        struct Versioned {
+            version: u32,
+        }
+        let v: Versioned = ciborium::from_reader(bytes).map_err(|e| BeliefError::Cbor(e.to_string()))?;
+        check_version(v.version)?;
         let b: Belief = ciborium::from_reader(bytes).map_err(|e| BeliefError::Cbor(e.to_string()))?;
         b.check()?;
         Ok(b)
@@ -212,9 +220,7 @@ impl Belief {
     /// Checks that the belief is self-consistent.
     pub fn check(&self) -> Result<(), BeliefError> {
         let bad = |m: String| Err(BeliefError::Invalid(m));
-        if self.version != BELIEF_VERSION {
-            return bad(format!("version {} (this build reads {BELIEF_VERSION})", self.version));
-        }
+        check_version(self.version)?;
         if self.max_links < self.min_links || self.max_links > crate::chain::MAX_LINKS as u32 {
             return bad(format!("link range [{}, {}]", self.min_links, self.max_links));
         }
@@ -246,13 +252,21 @@ impl Belief {
             // Joint numbers rise strictly and name joints the chain has (j_0 .. j_{n-2}).
             let mut next = 0;
             for j in &h.joints {
-                if j.joint < next || j.joint + 1 >= n {
+                // (`joint` comes off the wire: no arithmetic on it that could overflow.)
+                if j.joint < next || j.joint >= n.saturating_sub(1) {
                     return bad(format!(
                         "hypothesis for {n} links has joint {} out of order or range",
                         j.joint
                     ));
                 }
                 next = j.joint + 1;
+                let finite = |x: &[f64]| x.iter().all(|v| v.is_finite());
+                if !(finite(&j.position) && finite(&j.axis) && finite(&j.range_rad)) {
+                    return bad(format!(
+                        "hypothesis for {n} links has joint {} with a non-finite position, axis or range",
+                        j.joint
+                    ));
+                }
             }
             if h.links
                 .iter()
@@ -265,6 +279,17 @@ impl Belief {
             return bad("time_s is not finite".into());
         }
         Ok(())
+    }
+}
+
+/// Refuses a wire version this build does not read.
+fn check_version(version: u32) -> Result<(), BeliefError> {
+    if version == BELIEF_VERSION {
+        Ok(())
+    } else {
+        Err(BeliefError::Invalid(format!(
+            "version {version} (this build reads {BELIEF_VERSION})"
+        )))
     }
 }
 

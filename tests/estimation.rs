@@ -53,7 +53,7 @@ fn recovers_a_chain_from_noise_free_clouds() {
         links: lengths.iter().map(|&length| Link { length, radius: 0.03 }).collect(),
         joints: None,
     };
-    let mut right = 0;
+    let (mut right, mut both_joints) = (0, 0);
     let (mut errors, mut totals) = (Vec::new(), Vec::new());
     for seed in 1u64..=8 {
         let setup = SequenceSetup::draw(&cfg, seed, Some(&template), MotionKind::Paper).unwrap();
@@ -71,6 +71,7 @@ fn recovers_a_chain_from_noise_free_clouds() {
                 numbers.windows(2).all(|w| w[0] < w[1]) && numbers.iter().all(|&j| j < 2),
                 "{numbers:?}"
             );
+            both_joints += (numbers == [0, 1]) as usize;
             errors.extend(h.links.iter().zip(lengths).map(|(e, t)| (e.length_m - t).abs()));
             totals.push((h.total_length() - lengths.iter().sum::<f64>()).abs());
         }
@@ -78,6 +79,7 @@ fn recovers_a_chain_from_noise_free_clouds() {
     errors.sort_by(f64::total_cmp);
     totals.sort_by(f64::total_cmp);
     assert!(right >= 6, "count right in {right} of 8");
+    eprintln!("both joints located in {both_joints} of {right}");
     let median = errors[errors.len() / 2];
     assert!(median < 0.01, "median link error {median} m");
     // The total rests on the tip. These read 11 mm (median) and 21 mm (worst): the last
@@ -166,16 +168,48 @@ fn a_belief_round_trips_through_cbor_and_garbage_is_refused() {
     let mut ok = b.clone();
     ok.hypotheses[three].joints = vec![joint(1)];
     assert_eq!(Belief::from_cbor(&ok.to_cbor()).unwrap(), ok);
-    for joints in [vec![joint(2)], vec![joint(1), joint(0)], vec![joint(0), joint(0)]] {
+    for joints in [
+        vec![joint(2)],
+        vec![joint(1), joint(0)],
+        vec![joint(0), joint(0)],
+        vec![joint(u32::MAX)],
+    ] {
         let mut bad = b.clone();
         bad.hypotheses[three].joints = joints;
         let err = Belief::from_cbor(&bad.to_cbor()).unwrap_err().to_string();
         assert!(err.contains("out of order or range"), "{err}");
     }
+    // A version-1 belief, whose joints carried no number, is refused for its version, not
+    // for the field it lacks.
+    let mut v1: ciborium::Value = ciborium::from_reader(&ok.to_cbor()[..]).unwrap();
+    as_version_1(&mut v1);
+    let mut bytes = Vec::new();
+    ciborium::into_writer(&v1, &mut bytes).unwrap();
+    let err = Belief::from_cbor(&bytes).unwrap_err().to_string();
+    assert!(err.contains("version 1 (this build reads 2)"), "{err}");
     let mut bad = b;
     bad.hypotheses.pop();
     let err = Belief::from_cbor(&bad.to_cbor()).unwrap_err().to_string();
     assert!(err.contains("hypotheses"), "{err}");
+}
+
+/// Rewrites an encoded belief into version 1's shape: version 1, joints without `joint`.
+fn as_version_1(v: &mut ciborium::Value) {
+    use ciborium::Value;
+    match v {
+        Value::Map(entries) => {
+            entries.retain(|(k, _)| k.as_text() != Some("joint"));
+            for (k, val) in entries.iter_mut() {
+                if k.as_text() == Some("version") {
+                    *val = Value::Integer(1.into());
+                } else {
+                    as_version_1(val);
+                }
+            }
+        }
+        Value::Array(items) => items.iter_mut().for_each(as_version_1),
+        _ => {}
+    }
 }
 
 #[test]

@@ -2131,7 +2131,12 @@ mod tests {
         assert_eq!(h3.links[2].sigma_m, ARC_ONLY_SIGMA_M);
         let short = est.hypothesis(3, Some(&[20, 60]), 0.45, &mut memo);
         assert_eq!(short.links[2].length_m, 0.0);
-        assert_eq!(h3.joints.len(), 1);
+        // Each joint says which one it is: cell 20 is j_0 of three links placed at 20 and 40,
+        // and j_1 where no fit locates the first joint (cell 10) and cell 20 is the second.
+        assert_eq!((h3.joints.len(), h3.joints[0].joint), (1, 0));
+        let late = est.hypothesis(3, Some(&[10, 20]), 0.45, &mut memo);
+        assert_eq!(late.joints.len(), 1, "{late:?}");
+        assert_eq!((late.joints[0].joint, late.joints[0].position), (1, [0.0, 0.0, 0.22]));
     }
 
     #[test]

@@ -293,8 +293,9 @@ pub struct JointError {
     pub joint: u32,
     /// Distance to the true joint centre at the estimate's frame, metres.
     pub position_m: f64,
-    /// Angle between estimated and true axis lines, degrees.
-    pub axis_deg: f64,
+    /// Angle between estimated and true axis lines, degrees; `None` when the estimated
+    /// axis is not a direction (zero or not finite): the position still counts.
+    pub axis_deg: Option<f64>,
 }
 
 /// One sequence under one spec.
@@ -414,7 +415,7 @@ pub fn joint_errors(h: &crate::estimation::Hypothesis, truths: &[FrameTruth]) ->
             Some(JointError {
                 joint: j.joint,
                 position_m: metrics::distance(j.position, centre),
-                axis_deg: metrics::line_angle_deg(j.axis, axis)?,
+                axis_deg: metrics::line_angle_deg(j.axis, axis),
             })
         })
         .collect()
@@ -515,15 +516,20 @@ pub struct SpecMetrics {
 }
 
 /// How near its true centre a joint must be located to count as found in
-/// `chain_located_accuracy`, metres: under half the shortest link of the paper's draw
-/// (0.1 m), so a joint within it is nearer its own centre than any other's.
+/// `chain_located_accuracy`, metres: half the shortest link of the paper's draw (0.1 m), so
+/// a joint within it is no nearer any other joint's centre than its own.
 pub const JOINT_LOCATED_M: f64 = 0.05;
 
 impl SequenceOutcome {
     /// Whether the MAP count is right and every joint is located within [`JOINT_LOCATED_M`].
     pub fn chain_located(&self) -> bool {
+        // Every joint j_0 .. j_{n-2} once, by its number, not merely as many as there are.
         self.map_count() == self.true_count
-            && self.joint_errors.len() + 1 == self.true_count as usize
+            && self
+                .joint_errors
+                .iter()
+                .map(|j| j.joint)
+                .eq(0..self.true_count.saturating_sub(1))
             && self.joint_errors.iter().all(|j| j.position_m <= JOINT_LOCATED_M)
     }
 }
@@ -559,7 +565,7 @@ pub fn spec_metrics(outcomes: &[SequenceOutcome], min_links: u32, max_links: u32
         .collect();
     let joint_axis: Vec<f64> = outcomes
         .iter()
-        .flat_map(|o| o.joint_errors.iter().map(|j| j.axis_deg))
+        .flat_map(|o| o.joint_errors.iter().filter_map(|j| j.axis_deg))
         .collect();
     let conf: Vec<f64> = outcomes.iter().map(|o| o.belief.map_count().1).collect();
     let correct: Vec<bool> = pred.iter().zip(&truth).map(|(p, t)| p == t).collect();
@@ -574,9 +580,11 @@ pub fn spec_metrics(outcomes: &[SequenceOutcome], min_links: u32, max_links: u32
         .unzip();
     let n = outcomes.len();
     let frac = |k: usize| (n > 0).then(|| k as f64 / n as f64);
-    // A spec that never locates a joint has no located chains to speak of.
+    // A spec that never locates a joint has no located chains to speak of; one that locates
+    // joints but never with the count right has none located (0, not null).
+    let locates_joints = outcomes.iter().any(|o| !o.belief.map_hypothesis().joints.is_empty());
     let located_share = |of: &mut dyn Iterator<Item = &SequenceOutcome>| -> Option<f64> {
-        if joint_pos.is_empty() {
+        if !locates_joints {
             return None;
         }
         let (mut k, mut m) = (0usize, 0usize);
@@ -904,7 +912,14 @@ mod tests {
         let e = joint_errors(&h, &truths);
         assert_eq!(e.len(), 1);
         assert!((e[0].position_m - 0.1).abs() < 1e-12);
-        assert!((e[0].axis_deg - 90.0).abs() < 1e-9);
+        assert!((e[0].axis_deg.unwrap() - 90.0).abs() < 1e-9);
+        // An axis that is no direction loses its angle, not the joint's position.
+        let mut h = h;
+        h.joints[0].axis = [0.0; 3];
+        let e = joint_errors(&h, &truths);
+        assert_eq!(e.len(), 1);
+        assert!((e[0].position_m - 0.1).abs() < 1e-12);
+        assert_eq!(e[0].axis_deg, None);
     }
 
     #[test]
@@ -1010,15 +1025,29 @@ mod tests {
 
     #[test]
     fn a_chain_is_located_only_with_the_count_right_and_every_joint_near_its_centre() {
-        let located = |n: u32, errors: &[(u32, f64)], observable: bool| {
+        // A sequence of `truth` links believed to have `n`, its MAP hypothesis locating the
+        // joints of `errors` (and the errors against the truth only with the count right).
+        let believed = |truth: u32, n: u32, errors: &[(u32, f64)], observable: bool| {
             let mut b = Belief::uniform(0, 2, 4);
             for (i, p) in b.posterior.iter_mut().enumerate() {
                 *p = if 2 + i as u32 == n { 0.8 } else { 0.1 };
             }
+            b.hypotheses[n as usize - 2].joints = errors
+                .iter()
+                .map(|&(joint, _)| JointEstimate {
+                    joint,
+                    frame: 0,
+                    position: [0.0; 3],
+                    axis: [1.0, 0.0, 0.0],
+                    range_rad: [0.0, 1.0],
+                    frames: 1,
+                })
+                .collect();
+            let errors = if n == truth { errors } else { &[] };
             SequenceOutcome {
                 id: 0,
-                true_count: n,
-                true_lengths: vec![0.4; n as usize],
+                true_count: truth,
+                true_lengths: vec![0.4; truth as usize],
                 fully_observable: observable,
                 least_motion_rad: None,
                 p_true: vec![0.8],
@@ -1028,11 +1057,12 @@ mod tests {
                     .map(|&(joint, position_m)| JointError {
                         joint,
                         position_m,
-                        axis_deg: 1.0,
+                        axis_deg: Some(1.0),
                     })
                     .collect(),
             }
         };
+        let located = |n: u32, errors: &[(u32, f64)], observable: bool| believed(n, n, errors, observable);
         let o = vec![
             // Both joints within 5 cm: located.
             located(3, &[(0, 0.01), (1, 0.049)], true),
@@ -1042,13 +1072,18 @@ mod tests {
             located(4, &[(0, 0.01), (2, 0.01)], false),
             // Two links, one joint, near its centre.
             located(2, &[(0, 0.02)], true),
+            // Three links believed four, its joints near where four would put them: the count
+            // is wrong, so not located (and the share is of all sequences, not of right counts).
+            believed(3, 4, &[(0, 0.01), (1, 0.01), (2, 0.01)], true),
+            // As many joints as the chain has, but j_0 twice and j_1 never: not located.
+            located(3, &[(0, 0.01), (0, 0.02)], false),
         ];
         let flags: Vec<bool> = o.iter().map(SequenceOutcome::chain_located).collect();
-        assert_eq!(flags, [true, false, false, true]);
+        assert_eq!(flags, [true, false, false, true, false, false]);
         let m = spec_metrics(&o, 2, 4);
-        assert_eq!(m.chain_located_accuracy, Some(0.5));
-        assert_eq!(m.observable_chain_located_accuracy, Some(2.0 / 3.0));
-        assert_eq!(m.joints_located, 7);
+        assert_eq!(m.chain_located_accuracy, Some(2.0 / 6.0));
+        assert_eq!(m.observable_chain_located_accuracy, Some(2.0 / 4.0));
+        assert_eq!(m.joints_located, 9);
         assert!(m.joint_position_error_p90_m.unwrap() > 0.049);
     }
 
@@ -1073,6 +1108,6 @@ mod tests {
         };
         let e = joint_errors(&h, &truths);
         assert_eq!(e.len(), 1);
-        assert_eq!((e[0].joint, e[0].position_m, e[0].axis_deg), (1, 0.0, 0.0));
+        assert_eq!((e[0].joint, e[0].position_m, e[0].axis_deg), (1, 0.0, Some(0.0)));
     }
 }

@@ -145,17 +145,29 @@ impl OutcomesDocument {
     /// Reads a document back, refusing another schema, another version, or rows whose
     /// estimates do not match the spec list.
     pub fn from_json(text: &str) -> Result<Self> {
-        let doc: Self =
-            serde_json::from_str(text).map_err(|e| outcomes_err(format!("not an outcomes document: {e}")))?;
-        if doc.schema != SCHEMA {
-            return Err(outcomes_err(format!("schema is {:?}, expected {SCHEMA:?}", doc.schema)));
+        // Schema and version first, on their own: a document of another version has another
+        // shape, and should be refused for its version, not for the first field that differs.
+        #[derive(Deserialize)]
+        struct Header {
+            schema: String,
+            version: u32,
         }
-        if doc.version != VERSION {
+        let head: Header =
+            serde_json::from_str(text).map_err(|e| outcomes_err(format!("not an outcomes document: {e}")))?;
+        if head.schema != SCHEMA {
             return Err(outcomes_err(format!(
-                "version {} is not the supported {VERSION}",
-                doc.version
+                "schema is {:?}, expected {SCHEMA:?}",
+                head.schema
             )));
         }
+        if head.version != VERSION {
+            return Err(outcomes_err(format!(
+                "version {} is not the supported {VERSION}",
+                head.version
+            )));
+        }
+        let doc: Self =
+            serde_json::from_str(text).map_err(|e| outcomes_err(format!("not an outcomes document: {e}")))?;
         if let Some(row) = doc.sequences.iter().find(|r| r.estimates.len() != doc.specs.len()) {
             return Err(outcomes_err(format!(
                 "sequence {} has {} estimates for {} specs",
@@ -171,6 +183,24 @@ impl OutcomesDocument {
                     return Err(outcomes_err(format!(
                         "sequence {}, spec {spec:?}: posterior {:?} is not a distribution",
                         row.id, e.posterior
+                    )));
+                }
+                // Joint errors: none, or one a joint of the true chain where the count is right.
+                let errors = &e.joint_position_errors_m;
+                let joints = row.true_count.saturating_sub(1) as usize;
+                if !errors.is_empty() && (e.map_count != row.true_count || errors.len() != joints) {
+                    return Err(outcomes_err(format!(
+                        "sequence {}, spec {spec:?}: {} joint errors for a chain of {} links believed {}",
+                        row.id,
+                        errors.len(),
+                        row.true_count,
+                        e.map_count
+                    )));
+                }
+                if let Some(d) = errors.iter().flatten().find(|d| !(d.is_finite() && **d >= 0.0)) {
+                    return Err(outcomes_err(format!(
+                        "sequence {}, spec {spec:?}: joint error {d} is not a distance",
+                        row.id
                     )));
                 }
             }
@@ -216,6 +246,60 @@ mod tests {
     }
 
     #[test]
+    fn joint_errors_sit_at_their_joints_number_and_only_where_the_count_is_right() {
+        use crate::belief::Belief;
+        use crate::eval::{CorpusInfo, JointError, SequenceOutcome};
+        // Three links, believed three (posterior 0.8 on it), or believed two.
+        let outcome = |map: u32, joint_errors: Vec<JointError>| {
+            let mut belief = Belief::uniform(0, 2, 4);
+            for (i, p) in belief.posterior.iter_mut().enumerate() {
+                *p = if 2 + i as u32 == map { 0.8 } else { 0.1 };
+            }
+            SequenceOutcome {
+                id: map as u64,
+                true_count: 3,
+                true_lengths: vec![0.3; 3],
+                fully_observable: true,
+                least_motion_rad: None,
+                p_true: vec![0.8],
+                belief,
+                joint_errors,
+            }
+        };
+        // j_0 not located, j_1 2 cm off.
+        let located = vec![JointError {
+            joint: 1,
+            position_m: 0.02,
+            axis_deg: None,
+        }];
+        let report = EvalReport {
+            corpus: CorpusInfo {
+                dir: "corpus".into(),
+                sequences: 2,
+                seed: 1,
+                motion: crate::config::MotionKind::Paper,
+                frames: 1,
+                config_matches_manifest: true,
+            },
+            estimators: Default::default(),
+            outcomes: [(
+                "geometric".to_string(),
+                vec![outcome(3, located), outcome(2, Vec::new())],
+            )]
+            .into(),
+            order: vec!["geometric".into()],
+        };
+        let d = OutcomesDocument::from_report(&report).unwrap();
+        let errors: Vec<_> = d
+            .sequences
+            .iter()
+            .map(|r| r.estimates[0].joint_position_errors_m.clone())
+            .collect();
+        assert_eq!(errors, [vec![None, Some(0.02)], vec![]]);
+        assert_eq!(OutcomesDocument::from_json(&d.to_json().unwrap()).unwrap(), d);
+    }
+
+    #[test]
     fn round_trips_through_json() {
         let d = doc();
         assert_eq!(OutcomesDocument::from_json(&d.to_json().unwrap()).unwrap(), d);
@@ -239,5 +323,22 @@ mod tests {
         assert!(err(&d.to_json().unwrap()).contains("sequence 3 has 1 estimates for 2 specs"));
         let text = doc().to_json().unwrap().replace("\"corpus_seed\"", "\"seed\"");
         assert!(err(&text).contains("unknown field"));
+        // A version-2 document (no joint errors) is refused for its version.
+        let mut v2: serde_json::Value = serde_json::from_str(&doc().to_json().unwrap()).unwrap();
+        v2["version"] = 2.into();
+        if let Some(e) = v2["sequences"][0]["estimates"][0].as_object_mut() {
+            e.remove("joint_position_errors_m");
+        }
+        assert!(err(&v2.to_string()).contains("version 2 is not the supported 3"));
+        // Joint errors only where the count is right, one a joint, each a distance.
+        let mut d = doc();
+        d.sequences[0].estimates[0].joint_position_errors_m.push(Some(0.01));
+        assert!(err(&d.to_json().unwrap()).contains("3 joint errors for a chain of 3 links believed 3"));
+        let mut d = doc();
+        d.sequences[0].estimates[0].map_count = 4;
+        assert!(err(&d.to_json().unwrap()).contains("2 joint errors for a chain of 3 links believed 4"));
+        let mut d = doc();
+        d.sequences[0].estimates[0].joint_position_errors_m[0] = Some(-0.01);
+        assert!(err(&d.to_json().unwrap()).contains("joint error -0.01 is not a distance"));
     }
 }
