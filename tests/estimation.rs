@@ -79,7 +79,11 @@ fn recovers_a_chain_from_noise_free_clouds() {
     errors.sort_by(f64::total_cmp);
     totals.sort_by(f64::total_cmp);
     assert!(right >= 6, "count right in {right} of 8");
-    eprintln!("both joints located in {both_joints} of {right}");
+    // Noise-free, a right count locates both joints (7 of 7 when written): at most one miss.
+    assert!(
+        both_joints + 1 >= right,
+        "both joints located in {both_joints} of {right}"
+    );
     let median = errors[errors.len() / 2];
     assert!(median < 0.01, "median link error {median} m");
     // The total rests on the tip. These read 11 mm (median) and 21 mm (worst): the last
