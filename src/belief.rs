@@ -212,7 +212,15 @@ impl Belief {
         }
         let v: Versioned = ciborium::from_reader(bytes).map_err(|e| BeliefError::Cbor(e.to_string()))?;
         check_version(v.version)?;
-        let b: Belief = ciborium::from_reader(bytes).map_err(|e| BeliefError::Cbor(e.to_string()))?;
+        let mut rest = bytes;
+        let b: Belief = ciborium::from_reader(&mut rest).map_err(|e| BeliefError::Cbor(e.to_string()))?;
+        // One payload, one belief: bytes after it are a framing error, not something to drop.
+        if !rest.is_empty() {
+            return Err(BeliefError::Cbor(format!(
+                "{} trailing bytes after the belief",
+                rest.len()
+            )));
+        }
         b.check()?;
         Ok(b)
     }

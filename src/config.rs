@@ -265,6 +265,10 @@ pub struct MotionConfig {
     pub segment_s: [f64; 2],
 }
 
+/// Camera frame rates a configuration or a corpus shard may name, Hz: below 0.1 Hz a
+/// frame's time step is so long that motion generation stalls.
+pub const RATE_HZ: std::ops::RangeInclusive<f64> = 0.1..=10_000.0;
+
 /// Depth camera model.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -499,10 +503,9 @@ impl Config {
         check_range("camera.range_m", cam.range_m, 1e-3)?;
         check(cam.range_m[1] <= 100.0, || "camera.range_m: at most 100 m".into())?;
         // Below 0.1 Hz a frame's time step is so long that motion generation stalls.
-        check(
-            cam.rate_hz.is_finite() && (0.1..=10_000.0).contains(&cam.rate_hz),
-            || format!("camera.rate_hz = {}: must lie in [0.1, 10000]", cam.rate_hz),
-        )?;
+        check(cam.rate_hz.is_finite() && RATE_HZ.contains(&cam.rate_hz), || {
+            format!("camera.rate_hz = {}: must lie in [0.1, 10000]", cam.rate_hz)
+        })?;
         let n = &cam.noise;
         check(n.axial_scale.is_finite() && n.axial_scale >= 0.0, || {
             "camera.noise.axial_scale must be >= 0".into()
@@ -723,6 +726,23 @@ impl Config {
         check(g.max_points >= 16 && g.neighbours >= 2 && g.min_bin_points >= 1, || {
             "geometric: max_points >= 16, neighbours >= 2 and min_bin_points >= 1 are needed".into()
         })?;
+        // The walk counts these in bins: a bin under a millimetre, or a span over 10 m,
+        // asks for more cells than any arm has (and, far enough, overflows the count).
+        check((1e-3..=0.1).contains(&g.bin_m), || {
+            format!("geometric.bin_m = {}: must lie in [0.001, 0.1]", g.bin_m)
+        })?;
+        for (k, v) in [
+            ("smooth_m", g.smooth_m),
+            ("window_m", g.window_m),
+            ("max_gap_m", g.max_gap_m),
+            ("onset_window_m", g.onset_window_m),
+            (
+                "min_joint_spacing_m × spill_reach",
+                g.min_joint_spacing_m * g.spill_reach,
+            ),
+        ] {
+            check(v <= 10.0, || format!("geometric.{k} = {v}: must be at most 10 m"))?;
+        }
         check(g.window_m >= 2.0 * g.bin_m, || {
             format!(
                 "geometric.window_m = {} must span at least two bins of {}",
@@ -776,6 +796,8 @@ mod tests {
             ("failure_share = 0.02", "failure_share = nan", "geometric.failure_share"),
             ("spill_dip = 0.2", "spill_dip = 1.0", "geometric.spill_dip"),
             ("spill_dip = 0.2", "spill_dip = -0.2", "geometric.spill_dip"),
+            ("bin_m = 0.01", "bin_m = 1e-9", "geometric.bin_m"),
+            ("smooth_m = 0.02", "smooth_m = 1e30", "geometric.smooth_m"),
         ] {
             assert!(DEFAULT_TOML.contains(from), "{from}");
             let e = Config::from_toml_str(&DEFAULT_TOML.replace(from, to))

@@ -154,6 +154,22 @@ fn a_shard_with_inconsistent_contents_is_rejected() {
     let mut shard = read_shard(path).unwrap();
     shard.sequences[1].chain.links[0].length_m = f64::NAN;
     assert!(decode_shard(&encode_shard(&shard)).unwrap_err().contains("link 0"));
+    // A frame rate so low that replaying the motion would never finish a step.
+    let mut shard = read_shard(path).unwrap();
+    shard.sequences[0].camera.rate_hz = 0.001;
+    let e = decode_shard(&encode_shard(&shard)).unwrap_err();
+    assert!(e.contains("camera rate 0.001 Hz (must lie in [0.1, 10000])"), "{e}");
+    let mut shard = read_shard(path).unwrap();
+    shard.sequences[0].camera.range_m = [2.0, 1.0];
+    assert!(
+        decode_shard(&encode_shard(&shard))
+            .unwrap_err()
+            .contains("camera range")
+    );
+    let mut shard = read_shard(path).unwrap();
+    shard.sequences[2].frames[4].vertices[1][2] = f32::NAN;
+    let e = decode_shard(&encode_shard(&shard)).unwrap_err();
+    assert!(e.contains("frame 4: a time, joint position, vertex"), "{e}");
 }
 
 #[test]

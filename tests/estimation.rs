@@ -150,6 +150,13 @@ fn a_belief_round_trips_through_cbor_and_garbage_is_refused() {
     assert!(err.contains("malformed CBOR"), "{err}");
     let err = Belief::from_cbor(b"\xff\x00garbage").unwrap_err().to_string();
     assert!(err.contains("malformed CBOR"), "{err}");
+    let mut twice = bytes.clone();
+    twice.extend_from_slice(&bytes);
+    let err = Belief::from_cbor(&twice).unwrap_err().to_string();
+    assert!(
+        err.contains(&format!("{} trailing bytes after the belief", bytes.len())),
+        "{err}"
+    );
 
     let mut bad = b.clone();
     bad.posterior[0] += 0.5;

@@ -585,6 +585,32 @@ fn mcap_rejects_a_chunk_record_longer_than_its_chunk() {
     );
 }
 
+#[test]
+fn mcap_rejects_an_attachment_too_short_for_its_crc() {
+    // The mcap crate slices such an attachment past its end and panics.
+    let bytes = mcap::encode_pointcloud2s("/p", &[(1, PointCloud2::default())]).unwrap();
+    let header_len = u64::from_le_bytes(bytes[9..17].try_into().unwrap()) as usize;
+    let at = 8 + 9 + header_len;
+    // Log and create time, name "a", media type "b", no data, then 2 of the CRC's 4 bytes.
+    let mut body = vec![0u8; 16];
+    for field in [b"a", b"b"] {
+        body.extend_from_slice(&1u32.to_le_bytes());
+        body.extend_from_slice(field);
+    }
+    body.extend_from_slice(&0u64.to_le_bytes());
+    body.extend_from_slice(&[0, 0]);
+    let mut record = vec![0x09];
+    record.extend_from_slice(&(body.len() as u64).to_le_bytes());
+    record.extend_from_slice(&body);
+    let mut crafted = bytes[..at].to_vec();
+    crafted.extend_from_slice(&record);
+    crafted.extend_from_slice(&bytes[at..]);
+    assert_err_contains(
+        mcap::read_pointcloud2s(&crafted, "/p"),
+        &format!("attachment at byte {at}: 0 bytes of data and a 4-byte CRC do not fit the 2 bytes"),
+    );
+}
+
 // ---- read_file ----
 
 #[test]

@@ -185,6 +185,15 @@ fn model_files_round_trip_and_bad_files_are_rejected_by_name() {
     lying.header.arch.hidden = 32;
     let e = err(&write("lying.morphnn", &lying.encode()));
     assert!(e.contains("architecture mismatch") && e.contains("weights"), "{e}");
+    // A calibration that would read as certainty, or not fit the counts, is refused.
+    let mut certain = file.clone();
+    certain.header.calibration.link_sigma_m[0][0] = 0.0;
+    let e = err(&write("certain.morphnn", &certain.encode()));
+    assert!(e.contains("calibration: link_sigma_m for 2 links holds 0"), "{e}");
+    let mut ragged = file.clone();
+    ragged.header.calibration.link_sigma_m.pop();
+    let e = err(&write("ragged.morphnn", &ragged.encode()));
+    assert!(e.contains("calibration: link_sigma_m has"), "{e}");
 }
 
 #[test]

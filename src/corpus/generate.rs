@@ -186,6 +186,13 @@ fn check_options(opts: &GenerateOptions) -> Result<()> {
     if opts.shard_size == 0 {
         return bad("--shard-size must be at least 1".into());
     }
+    // As `Manifest::read` requires: shards are numbered in a u32.
+    if opts.sequences.div_ceil(u64::from(opts.shard_size)) > u64::from(u32::MAX) {
+        return bad(format!(
+            "--sequences {} in shards of {} makes more than 2^32 - 1 shards",
+            opts.sequences, opts.shard_size
+        ));
+    }
     if opts.jobs == Some(0) {
         return bad("--jobs must be at least 1".into());
     }

@@ -445,8 +445,23 @@ impl SequenceRecord {
                 self.id, cam.fx_fy_cx_cy
             ));
         }
-        if !(cam.rate_hz.is_finite() && cam.rate_hz > 0.0) {
-            return Err(format!("sequence {}: camera rate {} Hz", self.id, cam.rate_hz));
+        if !(cam.rate_hz.is_finite() && crate::config::RATE_HZ.contains(&cam.rate_hz)) {
+            return Err(format!(
+                "sequence {}: camera rate {} Hz (must lie in [{}, {}])",
+                self.id,
+                cam.rate_hz,
+                crate::config::RATE_HZ.start(),
+                crate::config::RATE_HZ.end()
+            ));
+        }
+        let range = cam.range_m;
+        let range_ok = range.iter().all(|r| r.is_finite()) && 0.0 < range[0] && range[0] < range[1];
+        let noise_ok = cam.noise.iter().all(|v| v.is_finite() && *v >= 0.0);
+        if !(range_ok && noise_ok) {
+            return Err(format!(
+                "sequence {}: camera range {:?} m or noise {:?} is not valid",
+                self.id, cam.range_m, cam.noise
+            ));
         }
         if self.scene.clutter.len() > crate::sim::scene::MAX_CLUTTER {
             return Err(format!(
@@ -465,8 +480,16 @@ impl SequenceRecord {
             ));
         }
         for (i, f) in self.frames.iter().enumerate() {
+            let finite = |v: &[[f32; 3]]| v.iter().flatten().all(|x| x.is_finite());
             let bad = if f.frame as usize != i {
                 Some(format!("frame number {} at position {i}", f.frame))
+            } else if !f.time_s.is_finite()
+                || !f.joint_positions.iter().all(|q| q.is_finite())
+                || !finite(&f.vertices)
+                || !finite(&f.joint_axes)
+                || !finite(&f.skeleton)
+            {
+                Some("a time, joint position, vertex, axis or skeleton point is not finite".into())
             } else if f.joint_positions.len() != chain.dof() {
                 Some(format!(
                     "{} joint positions for {} joints",

@@ -286,7 +286,11 @@ impl Segmenter {
                 for dx in -1..=1 {
                     for dy in -1..=1 {
                         for dz in -1..=1 {
-                            near.insert([c[0] + dx, c[1] + dy, c[2] + dz]);
+                            near.insert([
+                                c[0].saturating_add(dx),
+                                c[1].saturating_add(dy),
+                                c[2].saturating_add(dz),
+                            ]);
                         }
                     }
                 }
@@ -384,7 +388,13 @@ impl Segmenter {
                     for dy in -1..=1 {
                         for dz in -1..=1 {
                             // Lowest arm index wins, whatever order the cells come in.
-                            let e = owner.entry([c[0] + dx, c[1] + dy, c[2] + dz]).or_insert(a);
+                            let e = owner
+                                .entry([
+                                    c[0].saturating_add(dx),
+                                    c[1].saturating_add(dy),
+                                    c[2].saturating_add(dz),
+                                ])
+                                .or_insert(a);
                             *e = (*e).min(a);
                         }
                     }

@@ -188,6 +188,10 @@ impl ModelFile {
         let header: ModelHeader =
             serde_json::from_slice(&bytes[16..16 + hlen]).map_err(|e| format!("unreadable header: {e}"))?;
         header.arch.validate().map_err(|e| format!("architecture: {e}"))?;
+        header
+            .calibration
+            .validate(&header.arch)
+            .map_err(|e| format!("calibration: {e}"))?;
         let expected = header.arch.param_count();
         if header.param_count != expected {
             return Err(format!(

@@ -225,4 +225,30 @@ impl Calibration {
                 .collect(),
         }
     }
+
+    /// Checks the shape against `arch` (one row a count, one σ a link) and that every σ is
+    /// finite and positive: a σ of 0 would read as certainty.
+    pub fn validate(&self, arch: &Arch) -> Result<(), String> {
+        if !(self.count_sigma.is_finite() && self.count_sigma > 0.0) {
+            return Err(format!("count_sigma {} is not a positive number", self.count_sigma));
+        }
+        let counts = arch.min_links..=arch.max_links;
+        if self.link_sigma_m.len() != counts.clone().count() {
+            return Err(format!(
+                "link_sigma_m has {} rows for link counts {}..={}",
+                self.link_sigma_m.len(),
+                arch.min_links,
+                arch.max_links
+            ));
+        }
+        for (c, row) in counts.zip(&self.link_sigma_m) {
+            if row.len() != c as usize {
+                return Err(format!("link_sigma_m for {c} links has {} entries", row.len()));
+            }
+            if let Some(s) = row.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
+                return Err(format!("link_sigma_m for {c} links holds {s}, not a positive number"));
+            }
+        }
+        Ok(())
+    }
 }

@@ -96,7 +96,7 @@ pub fn encode_pointcloud2s(topic: &str, messages: &[(u64, PointCloud2)]) -> Resu
 /// Writes `(log_time_ns, message)` pairs on `topic` to an MCAP file at `path`.
 pub fn write_pointcloud2s_file(path: &Path, topic: &str, messages: &[(u64, PointCloud2)]) -> Result<()> {
     let bytes = encode_pointcloud2s(topic, messages)?;
-    std::fs::write(path, bytes).map_err(|e| Error::io(path, e))
+    crate::store::write_atomic(path, &bytes)
 }
 
 /// Reads every message on `topic` as `(log_time_ns, PointCloud2)`, in file order.
@@ -163,6 +163,7 @@ pub fn read_pointcloud2s(bytes: &[u8], topic: &str) -> Result<Vec<(u64, PointClo
 const MAGIC: &[u8] = b"\x89MCAP0\r\n";
 const OP_FOOTER: u8 = 0x02;
 const OP_CHUNK: u8 = 0x06;
+const OP_ATTACHMENT: u8 = 0x09;
 
 /// Checks that every record, and every record inside an uncompressed chunk, lies within
 /// its container.
@@ -180,9 +181,42 @@ fn check_framing(bytes: &[u8]) -> Result<()> {
         match op {
             OP_FOOTER => break,
             OP_CHUNK => check_chunk(body).map_err(|e| bad(format!("chunk at byte {pos}: {e}")))?,
+            OP_ATTACHMENT => check_attachment(body).map_err(|e| bad(format!("attachment at byte {pos}: {e}")))?,
             _ => {}
         }
         pos = next;
+    }
+    Ok(())
+}
+
+/// Checks that an attachment's body holds its header, its data and the CRC after them (the
+/// crate slices the body on the header's word and would panic on one that is too short).
+fn check_attachment(body: &[u8]) -> Result<(), String> {
+    // log time, create time (u64 each), name and media type (u32 length + bytes each),
+    // data length (u64), data, crc (u32).
+    let u32_at = |at: usize| {
+        body.get(at..at.checked_add(4)?)
+            .and_then(|b| b.try_into().ok())
+            .map(u32::from_le_bytes)
+    };
+    let mut at = 16usize;
+    for field in ["name", "media type"] {
+        let len = u32_at(at).ok_or_else(|| format!("truncated {field} length"))? as usize;
+        at = at
+            .checked_add(4 + len)
+            .filter(|&end| end <= body.len())
+            .ok_or_else(|| format!("{field} of {len} bytes exceeds the record"))?;
+    }
+    let data_len = body
+        .get(at..at + 8)
+        .and_then(|b| b.try_into().ok())
+        .map(u64::from_le_bytes)
+        .ok_or("truncated data length")?;
+    let room = body.len() - (at + 8);
+    if room < 4 || data_len > (room - 4) as u64 {
+        return Err(format!(
+            "{data_len} bytes of data and a 4-byte CRC do not fit the {room} bytes left in the record"
+        ));
     }
     Ok(())
 }

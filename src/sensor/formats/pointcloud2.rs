@@ -395,7 +395,8 @@ impl PointCloud2 {
         let mut sources = Vec::with_capacity(if label.is_some() { n } else { 0 });
         let be = self.is_bigendian;
         let bad = |p: usize| err(format!("point {p} lies outside data"));
-        for r in 0..h {
+        // No rows when a row holds no points (a height of 2³² - 1 would walk them all).
+        for r in 0..if w == 0 { 0 } else { h } {
             for c in 0..w {
                 let p = r * w + c;
                 let rec = self.data.get(r * row + c * step..).ok_or_else(|| bad(p))?;
