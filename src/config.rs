@@ -502,9 +502,13 @@ impl Config {
         }
         check_range("camera.range_m", cam.range_m, 1e-3)?;
         check(cam.range_m[1] <= 100.0, || "camera.range_m: at most 100 m".into())?;
-        // Below 0.1 Hz a frame's time step is so long that motion generation stalls.
         check(cam.rate_hz.is_finite() && RATE_HZ.contains(&cam.rate_hz), || {
-            format!("camera.rate_hz = {}: must lie in [0.1, 10000]", cam.rate_hz)
+            format!(
+                "camera.rate_hz = {}: must lie in [{}, {}]",
+                cam.rate_hz,
+                RATE_HZ.start(),
+                RATE_HZ.end()
+            )
         })?;
         let n = &cam.noise;
         check(n.axial_scale.is_finite() && n.axial_scale >= 0.0, || {

@@ -282,18 +282,7 @@ impl Segmenter {
                     lo[k] = lo[k].min(p[k] - v);
                     hi[k] = hi[k].max(p[k] + v);
                 }
-                let c = key(p);
-                for dx in -1..=1 {
-                    for dy in -1..=1 {
-                        for dz in -1..=1 {
-                            near.insert([
-                                c[0].saturating_add(dx),
-                                c[1].saturating_add(dy),
-                                c[2].saturating_add(dz),
-                            ]);
-                        }
-                    }
-                }
+                near.extend(voxel_and_neighbours(key(p)));
             }
             let inside = |p: &[f32; 3]| (0..3).all(|k| p[k] >= lo[k] && p[k] <= hi[k]);
             arm.indices.extend(
@@ -383,22 +372,10 @@ impl Segmenter {
         }
         let mut owner: HashMap<[i32; 3], usize> = HashMap::default();
         for (c, a) in cells {
-            {
-                for dx in -1..=1 {
-                    for dy in -1..=1 {
-                        for dz in -1..=1 {
-                            // Lowest arm index wins, whatever order the cells come in.
-                            let e = owner
-                                .entry([
-                                    c[0].saturating_add(dx),
-                                    c[1].saturating_add(dy),
-                                    c[2].saturating_add(dz),
-                                ])
-                                .or_insert(a);
-                            *e = (*e).min(a);
-                        }
-                    }
-                }
+            for n in voxel_and_neighbours(c) {
+                // Lowest arm index wins, whatever order the cells come in.
+                let e = owner.entry(n).or_insert(a);
+                *e = (*e).min(a);
             }
         }
         for piece in pieces {
@@ -463,6 +440,22 @@ fn shape(pts: &[[f32; 3]], idx: &[u32]) -> ([f32; 3], [f32; 2]) {
         *e = (hi - lo) as f32;
     }
     (mean.cast::<f32>().into(), extents)
+}
+
+/// Voxel `c` and its 26 neighbours. Keys saturate at the i32 range's ends: a point far
+/// enough out (from a file, not the camera) would otherwise overflow them.
+fn voxel_and_neighbours(c: [i32; 3]) -> impl Iterator<Item = [i32; 3]> {
+    (-1..=1).flat_map(move |dx| {
+        (-1..=1).flat_map(move |dy| {
+            (-1..=1).map(move |dz| {
+                [
+                    c[0].saturating_add(dx),
+                    c[1].saturating_add(dy),
+                    c[2].saturating_add(dz),
+                ]
+            })
+        })
+    })
 }
 
 #[cfg(test)]

@@ -194,24 +194,15 @@ fn check_framing(bytes: &[u8]) -> Result<()> {
 fn check_attachment(body: &[u8]) -> Result<(), String> {
     // log time, create time (u64 each), name and media type (u32 length + bytes each),
     // data length (u64), data, crc (u32).
-    let u32_at = |at: usize| {
-        body.get(at..at.checked_add(4)?)
-            .and_then(|b| b.try_into().ok())
-            .map(u32::from_le_bytes)
-    };
     let mut at = 16usize;
     for field in ["name", "media type"] {
-        let len = u32_at(at).ok_or_else(|| format!("truncated {field} length"))? as usize;
+        let len = u32_at(body, at).ok_or_else(|| format!("truncated {field} length"))? as usize;
         at = at
             .checked_add(4 + len)
             .filter(|&end| end <= body.len())
             .ok_or_else(|| format!("{field} of {len} bytes exceeds the record"))?;
     }
-    let data_len = body
-        .get(at..at + 8)
-        .and_then(|b| b.try_into().ok())
-        .map(u64::from_le_bytes)
-        .ok_or("truncated data length")?;
+    let data_len = u64_at(body, at).ok_or("truncated data length")?;
     let room = body.len() - (at + 8);
     if room < 4 || data_len > (room - 4) as u64 {
         return Err(format!(
@@ -219,6 +210,16 @@ fn check_attachment(body: &[u8]) -> Result<(), String> {
         ));
     }
     Ok(())
+}
+
+/// The little-endian u32 at byte `at` of `buf`, if it lies within.
+fn u32_at(buf: &[u8], at: usize) -> Option<u32> {
+    buf.get(at..at.checked_add(4)?)?.try_into().ok().map(u32::from_le_bytes)
+}
+
+/// The little-endian u64 at byte `at` of `buf`, if it lies within.
+fn u64_at(buf: &[u8], at: usize) -> Option<u64> {
+    buf.get(at..at.checked_add(8)?)?.try_into().ok().map(u64::from_le_bytes)
 }
 
 /// A record's opcode, its body and the position after it.
@@ -248,20 +249,10 @@ fn record<'a>(buf: &'a [u8], pos: usize, within: &str) -> Result<Option<Record<'
 /// Walks the records of an uncompressed chunk (compressed ones the crate rejects itself).
 fn check_chunk(body: &[u8]) -> Result<(), String> {
     // start time, end time, uncompressed size (u64 each), crc (u32), then the compression name.
-    let u32_at = |at: usize| {
-        body.get(at..at + 4)
-            .and_then(|b| b.try_into().ok())
-            .map(u32::from_le_bytes)
-    };
-    let u64_at = |at: usize| {
-        body.get(at..at + 8)
-            .and_then(|b| b.try_into().ok())
-            .map(u64::from_le_bytes)
-    };
-    let name_len = u32_at(28).ok_or("truncated chunk header")? as usize;
+    let name_len = u32_at(body, 28).ok_or("truncated chunk header")? as usize;
     let name_end = 32usize.checked_add(name_len).ok_or("compression name too long")?;
     let compression = body.get(32..name_end).ok_or("truncated compression name")?;
-    let records_len = u64_at(name_end).ok_or("truncated records length")?;
+    let records_len = u64_at(body, name_end).ok_or("truncated records length")?;
     let records = usize::try_from(records_len)
         .ok()
         .and_then(|len| body.get(name_end + 8..(name_end + 8).checked_add(len)?))
