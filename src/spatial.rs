@@ -282,6 +282,121 @@ fn offer_fixed<const K: usize>(row: &mut [u64; K], c: u64) {
     row[0] = old[0].min(c);
 }
 
+/// Points as three coordinate columns, for nearest-point scans that vectorise: over a
+/// component of an arm's cloud (about a thousand points) a scan costs less than building a
+/// kd-tree, and an arm's stray specks ask only a few questions of each. Runs of `BLOCK`
+/// points carry their bounding box, so a scan under a bound skips runs that cannot hold a
+/// nearer point.
+#[derive(Debug, Clone, Default)]
+pub struct Columns {
+    x: Vec<f32>,
+    y: Vec<f32>,
+    z: Vec<f32>,
+    /// `[min, max]` corners of each run of `BLOCK` points.
+    boxes: Vec<[[f32; 3]; 2]>,
+}
+
+/// Lanes of the scan's running minima: eight f32 fill one AVX register.
+const LANES: usize = 8;
+/// Points a box covers.
+const BLOCK: usize = 4 * LANES;
+
+impl Columns {
+    /// The columns of `points`, in their order.
+    pub fn new(points: impl IntoIterator<Item = [f32; 3]>) -> Self {
+        let mut c = Self::default();
+        for p in points {
+            if c.x.len() % BLOCK == 0 {
+                c.boxes.push([p, p]);
+            }
+            if let Some([lo, hi]) = c.boxes.last_mut() {
+                for a in 0..3 {
+                    lo[a] = lo[a].min(p[a]);
+                    hi[a] = hi[a].max(p[a]);
+                }
+            }
+            c.x.push(p[0]);
+            c.y.push(p[1]);
+            c.z.push(p[2]);
+        }
+        c
+    }
+
+    /// The point nearest `p`: its squared distance (as `dist2` computes it) and index, the
+    /// first of equals; `None` when there are no points or no distance is below infinity.
+    pub fn nearest(&self, p: &[f32; 3]) -> Option<(f32, usize)> {
+        self.nearest_below(p, f32::INFINITY)
+    }
+
+    /// As `nearest`, among the points whose squared distance is below `bound`.
+    pub fn nearest_below(&self, p: &[f32; 3], bound: f32) -> Option<(f32, usize)> {
+        let mut best: Option<(f32, usize)> = None;
+        for (b, [lo, hi]) in self.boxes.iter().enumerate() {
+            let limit = best.map_or(bound, |x| x.0);
+            // Every point of the run is at least this far (in f32 too: rounding is
+            // monotonic), and runs come in index order, so an equal one would not be first.
+            let gap = |a: usize| {
+                if p[a] < lo[a] {
+                    lo[a] - p[a]
+                } else if p[a] > hi[a] {
+                    p[a] - hi[a]
+                } else {
+                    0.0
+                }
+            };
+            if sum_sq(gap(0), gap(1), gap(2)) >= limit {
+                continue;
+            }
+            let start = b * BLOCK;
+            let end = (start + BLOCK).min(self.x.len());
+            if let Some((v, k)) = self.scan(p, start, end)
+                && v < limit
+            {
+                best = Some((v, k));
+            }
+        }
+        best
+    }
+
+    /// The nearest of points `start..end`, first of equals.
+    fn scan(&self, p: &[f32; 3], start: usize, end: usize) -> Option<(f32, usize)> {
+        let d = |x: f32, y: f32, z: f32| sum_sq(x - p[0], y - p[1], z - p[2]);
+        // A running minimum per lane, with the chunk that first reached it (a strict `<`),
+        // so the first of equals is the least index among the lanes that hold the least value.
+        let mut lanes = [f32::INFINITY; LANES];
+        let mut at = [0u32; LANES];
+        let (xs, ys, zs) = (
+            self.x[start..end].chunks_exact(LANES),
+            self.y[start..end].chunks_exact(LANES),
+            self.z[start..end].chunks_exact(LANES),
+        );
+        let tail = xs.remainder().len();
+        for (c, ((x, y), z)) in xs.zip(ys).zip(zs).enumerate() {
+            for l in 0..LANES {
+                let v = d(x[l], y[l], z[l]);
+                if v < lanes[l] {
+                    lanes[l] = v;
+                    at[l] = c as u32;
+                }
+            }
+        }
+        let mut best: Option<(f32, usize)> = None;
+        for l in 0..LANES {
+            let k = start + at[l] as usize * LANES + l;
+            if lanes[l] < f32::INFINITY && best.is_none_or(|(b, i)| lanes[l] < b || (lanes[l] == b && k < i)) {
+                best = Some((lanes[l], k));
+            }
+        }
+        for k in end - tail..end {
+            let v = d(self.x[k], self.y[k], self.z[k]);
+            if v < f32::INFINITY && best.is_none_or(|(b, _)| v < b) {
+                best = Some((v, k));
+            }
+        }
+        best
+    }
+}
+
 /// Squared distance between two points.
 pub fn dist2(a: &[f32; 3], b: &[f32; 3]) -> f32 {
     sum_sq(a[0] - b[0], a[1] - b[1], a[2] - b[2])
@@ -371,6 +486,86 @@ mod tests {
             (0..got.len()).any(|i| got.of(i).len() < k),
             "and sparse enough somewhere to fall short of k"
         );
+    }
+
+    #[test]
+    fn a_column_scan_finds_what_a_kd_tree_finds() {
+        use crate::rng::Draw;
+        let mut rng = crate::rng::stream(11, 0);
+        for n in [1usize, 7, 8, 9, 45, 64, 1000, 1001] {
+            let pts: Vec<[f32; 3]> = (0..n)
+                .map(|_| [0, 1, 2].map(|_| rng.uniform(-1.0, 1.0) as f32))
+                .collect();
+            let cols = Columns::new(pts.iter().copied());
+            let tree = ImmutableKdTree::<f32, 3>::new_from_slice(&pts).expect("tree");
+            for _ in 0..50 {
+                let q = [0, 1, 2].map(|_| rng.uniform(-1.5, 1.5) as f32);
+                let (d2, k) = cols.nearest(&q).expect("a point");
+                let hit = tree.query(&q).nearest_one::<SquaredEuclidean<f32>>().execute();
+                assert_eq!(d2, hit.distance, "n {n}");
+                assert_eq!(d2, dist2(&q, &pts[k]), "n {n}");
+                assert!(pts.iter().all(|p| dist2(&q, p) >= d2), "n {n}");
+                // Under a bound: the same point where it is below, nothing where it is not.
+                assert_eq!(cols.nearest_below(&q, d2 * 1.5 + 1e-6), Some((d2, k)), "n {n}");
+                assert_eq!(cols.nearest_below(&q, d2), None, "n {n}");
+            }
+        }
+        // Nothing from nothing.
+        assert_eq!(Columns::default().nearest(&[0.0; 3]), None);
+    }
+
+    /// The first point strictly below `bound` nearest `q`, by a plain scan.
+    fn first_nearest_below(pts: &[[f32; 3]], q: &[f32; 3], bound: f32) -> Option<(f32, usize)> {
+        let mut best: Option<(f32, usize)> = None;
+        for (k, p) in pts.iter().enumerate() {
+            let d = dist2(q, p);
+            if d < best.map_or(bound, |b| b.0) {
+                best = Some((d, k));
+            }
+        }
+        best
+    }
+
+    #[test]
+    fn a_column_scan_under_a_bound_keeps_the_first_of_equals_where_its_boxes_prune() {
+        use crate::rng::Draw;
+        // Equals inside one run, across its lanes and chunks and its tail.
+        let mut pts = vec![[9.0f32, 9.0, 9.0]; 20];
+        for k in [17, 3, 12] {
+            pts[k] = [1.0, 0.0, 0.0];
+        }
+        assert_eq!(
+            Columns::new(pts.iter().copied()).nearest(&[2.0, 0.0, 0.0]),
+            Some((1.0, 3))
+        );
+        // Equals in two runs: the first run's, whatever the second's box says.
+        let mut far = vec![[5.0f32, 5.0, 5.0]; 2 * BLOCK];
+        far[BLOCK + 1] = [1.0, 0.0, 0.0];
+        far[3] = [1.0, 0.0, 0.0];
+        assert_eq!(Columns::new(far).nearest(&[2.0, 0.0, 0.0]), Some((1.0, 3)));
+        // Points on a coarse grid (many equals), sorted along x so that most runs' boxes
+        // are far from a query and pruned, against a plain scan under random bounds.
+        let mut rng = crate::rng::stream(12, 0);
+        for n in [5usize, 31, 32, 33, 45, 200, 1001] {
+            let mut pts: Vec<[f32; 3]> = (0..n)
+                .map(|_| [0, 1, 2].map(|_| rng.int_in(0, 12) as f32 * 0.25))
+                .collect();
+            pts.sort_by(|a, b| a[0].total_cmp(&b[0]));
+            let cols = Columns::new(pts.iter().copied());
+            for _ in 0..200 {
+                let q = [0, 1, 2].map(|_| rng.int_in(0, 12) as f32 * 0.25 + 0.125 * rng.int_in(0, 1) as f32);
+                let bound = match rng.int_in(0, 2) {
+                    0 => f32::INFINITY,
+                    1 => dist2(&q, &pts[rng.int_in(0, n - 1)]),
+                    _ => rng.uniform(0.0, 2.0) as f32,
+                };
+                assert_eq!(
+                    cols.nearest_below(&q, bound),
+                    first_nearest_below(&pts, &q, bound),
+                    "n {n}"
+                );
+            }
+        }
     }
 
     #[test]

@@ -20,7 +20,6 @@
 
 use std::collections::{BinaryHeap, HashMap, VecDeque};
 
-use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use nalgebra::{Matrix3, SymmetricEigen, Vector3};
 
 use crate::config::GeometricConfig;
@@ -48,8 +47,6 @@ const MAX_RADIUS_M: f64 = 0.25;
 /// that drifts as a whole (a walk that ran differently) is no hinge. (Seed 7001, geometric:
 /// 79.0 / 79.0 / 78.7 % at 0.5 / 0.7 / 1.0.)
 const STILL_FLOOR: f64 = 0.7;
-/// Components this small are searched point by point rather than through a kd-tree.
-const BRUTE_FORCE_POINTS: usize = 32;
 
 /// A joint centre located in one frame.
 #[derive(Debug, Clone, Copy)]
@@ -1500,21 +1497,11 @@ fn geodesic_from_base(
     if joined.iter().all(|&j| j) {
         return Some((dist, contacts));
     }
-    // A component's kd-tree, built the first time a search needs it.
-    let trees: Vec<std::cell::OnceCell<Option<ImmutableKdTree<f32, 3>>>> =
+    // A component's coordinate columns, gathered the first time a search needs them.
+    let columns: Vec<std::cell::OnceCell<crate::spatial::Columns>> =
         (0..count).map(|_| std::cell::OnceCell::new()).collect();
-    let tree = |c: usize| {
-        trees[c]
-            .get_or_init(|| {
-                let m = &members[c];
-                (m.len() > BRUTE_FORCE_POINTS)
-                    .then(|| {
-                        ImmutableKdTree::new_from_slice(&m.iter().map(|&i| pts[i as usize]).collect::<Vec<P>>()).ok()
-                    })
-                    .flatten()
-            })
-            .as_ref()
-    };
+    let column =
+        |c: usize| columns[c].get_or_init(|| crate::spatial::Columns::new(members[c].iter().map(|&i| pts[i as usize])));
     // Each component's bounding box: no pair between two components is nearer than their
     // boxes' gap.
     let boxes: Vec<[[f32; 3]; 2]> = members
@@ -1541,18 +1528,10 @@ fn geodesic_from_base(
             if best.is_some_and(|b| beyond(box_gap2([*p, *p], boxes[large]), b.0)) {
                 continue;
             }
-            let (d2, j) = match tree(large) {
-                Some(t) => {
-                    let n = t.query(p).nearest_one::<SquaredEuclidean<f32>>().execute();
-                    (n.distance, members[large][n.item as usize])
-                }
-                None => members[large]
-                    .iter()
-                    .map(|&j| (crate::spatial::dist2(p, &pts[j as usize]), j))
-                    .min_by(|x, y| x.0.total_cmp(&y.0))?,
-            };
-            if best.is_none_or(|b| (d2 as f64) < b.0) {
-                best = Some((d2 as f64, i, j));
+            // Only a point nearer than the pair held can replace it (`best` holds an f32).
+            let bound = best.map_or(f32::INFINITY, |b| b.0 as f32);
+            if let Some((d2, k)) = column(large).nearest_below(p, bound) {
+                best = Some((d2 as f64, i, members[large][k]));
             }
         }
         best.map(|(d2, i, j)| if flipped { (d2.sqrt(), j, i) } else { (d2.sqrt(), i, j) })
