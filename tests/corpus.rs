@@ -323,11 +323,12 @@ fn resuming_after_lost_shards_and_stale_temps_gives_the_same_corpus() {
     let (full, part) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
     corpus::generate(&cfg, &opts(full.path(), 14), &|_| {}).unwrap();
     corpus::generate(&cfg, &opts(part.path(), 14), &|_| {}).unwrap();
-    // An interruption leaves some shards unwritten and a temporary file half-written.
+    // An interruption leaves some shards unwritten and a temporary file half-written, by
+    // a writer that is gone (no process has the largest id).
     let paths = shard_paths(part.path()).unwrap();
     std::fs::remove_file(&paths[1]).unwrap();
     std::fs::remove_file(&paths[4]).unwrap();
-    std::fs::write(part.path().join("shard-00004.cbor.999.tmp"), b"half a shard").unwrap();
+    std::fs::write(part.path().join("shard-00004.cbor.4294967295.tmp"), b"half a shard").unwrap();
     let report = corpus::generate(&cfg, &opts(part.path(), 14), &|_| {}).unwrap();
     assert_eq!(
         (report.shards_written, report.shards_kept, report.temps_removed),

@@ -194,6 +194,44 @@ fn model_files_round_trip_and_bad_files_are_rejected_by_name() {
     ragged.header.calibration.link_sigma_m.pop();
     let e = err(&write("ragged.morphnn", &ragged.encode()));
     assert!(e.contains("calibration: link_sigma_m has"), "{e}");
+    // NaN inside, with a checksum that matches: refused by what it is.
+    let mut nan = file.clone();
+    nan.weights[3] = f32::NAN;
+    let e = err(&write("nan.morphnn", &nan.encode()));
+    assert!(e.contains("non-finite weights"), "{e}");
+}
+
+#[test]
+fn a_checkpoint_with_bad_adam_moments_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("p.morphnn");
+    train(&opts(ModelKind::Holistic, &out, 2), &|_| {}).unwrap();
+    let ckpt = checkpoint_path(&out);
+    let good = ModelFile::read(&ckpt).unwrap();
+    assert!(good.adam.is_some(), "a checkpoint carries its moments");
+    let write = |name: &str, f: &ModelFile| {
+        let p = dir.path().join(name);
+        std::fs::write(&p, f.encode()).unwrap();
+        ModelFile::read(&p).unwrap_err().to_string()
+    };
+    let mut f = good.clone();
+    if let Some((m, _)) = f.adam.as_mut() {
+        m[0] = f32::INFINITY;
+    }
+    let e = write("m.ckpt", &f);
+    assert!(e.contains("non-finite Adam first moments") && e.contains("m.ckpt"), "{e}");
+    let mut f = good.clone();
+    if let Some((_, v)) = f.adam.as_mut() {
+        v[1] = -1e-3;
+    }
+    let e = write("v.ckpt", &f);
+    assert!(e.contains("Adam second moments negative or non-finite"), "{e}");
+    let mut f = good;
+    if let Some((_, v)) = f.adam.as_mut() {
+        v[2] = f32::NAN;
+    }
+    let e = write("vnan.ckpt", &f);
+    assert!(e.contains("Adam second moments negative or non-finite"), "{e}");
 }
 
 #[test]

@@ -230,6 +230,15 @@ impl ModelFile {
             return Err("non-finite weights".into());
         }
         let adam = (arrays == 3).then(|| (read_f32s(&body[4 * p..8 * p]), read_f32s(&body[8 * p..12 * p])));
+        // A resumed run would turn a bad moment into NaN weights at its first step.
+        if let Some((m, v)) = &adam {
+            if m.iter().any(|x| !x.is_finite()) {
+                return Err("non-finite Adam first moments".into());
+            }
+            if v.iter().any(|x| !(x.is_finite() && *x >= 0.0)) {
+                return Err("Adam second moments negative or non-finite".into());
+            }
+        }
         Ok(ModelFile { header, weights, adam })
     }
 
