@@ -115,7 +115,12 @@ mod tests {
         let old = at("d.tmp");
         std::fs::write(&old, b"?").unwrap();
         let hour_ago = std::time::SystemTime::now() - UNOWNED_TEMP_AGE - std::time::Duration::from_secs(60);
-        std::fs::File::options().write(true).open(&old).unwrap().set_modified(hour_ago).unwrap();
+        std::fs::File::options()
+            .write(true)
+            .open(&old)
+            .unwrap()
+            .set_modified(hour_ago)
+            .unwrap();
         // Not a temp at all.
         std::fs::write(at("e.cbor"), b"data").unwrap();
         let removed = remove_stale_temps(dir.path()).unwrap();
@@ -130,7 +135,10 @@ mod tests {
             // Without /proc neither id can be checked: both are fresh, so both stay.
             assert_eq!(removed, 1, "left {left:?}");
         }
-        assert!(fresh.exists() && !old.exists() && at("e.cbor").exists(), "left {left:?}");
+        assert!(
+            fresh.exists() && !old.exists() && at("e.cbor").exists(),
+            "left {left:?}"
+        );
     }
 
     #[test]

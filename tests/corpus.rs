@@ -4,6 +4,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use morph::config::{Config, MotionKind};
+use morph::corpus::schema::{BlobRecord, RectRecord};
 use morph::corpus::{self, ChainsFile, GenerateOptions, decode_shard, encode_shard, read_shard, shard_paths};
 
 fn opts(out: &Path, sequences: u64) -> GenerateOptions {
@@ -166,6 +167,62 @@ fn a_shard_with_inconsistent_contents_is_rejected() {
             .unwrap_err()
             .contains("camera range")
     );
+    // A scene the renderer could not draw: a table whose axes are not unit or not at
+    // right angles, a wall of no extent, a blob of negative radius.
+    let table = RectRecord {
+        center: [0.0, 0.0, 0.0],
+        e1: [1.0, 0.0, 0.0],
+        e2: [0.0, 1.0, 0.0],
+        half: [0.5, 0.4],
+    };
+    assert_eq!(table.check(), Ok(()));
+    let bad_scene = |edit: &dyn Fn(&mut morph::corpus::schema::SceneRecord)| {
+        let mut shard = read_shard(path).unwrap();
+        edit(&mut shard.sequences[1].scene);
+        decode_shard(&encode_shard(&shard)).unwrap_err()
+    };
+    let e = bad_scene(&|s| s.table = Some(RectRecord { e1: [0.0; 3], ..table }));
+    assert!(
+        e.contains("sequence 1: scene table: axis e1 [0.0, 0.0, 0.0] is not a unit vector"),
+        "{e}"
+    );
+    let e = bad_scene(&|s| {
+        s.table = Some(RectRecord {
+            e2: [1.0, 0.0, 0.0],
+            ..table
+        })
+    });
+    assert!(
+        e.contains("scene table: axes e1") && e.contains("not at right angles"),
+        "{e}"
+    );
+    let e = bad_scene(&|s| {
+        s.wall = Some(RectRecord {
+            half: [0.5, 0.0],
+            ..table
+        })
+    });
+    assert!(
+        e.contains("scene wall: half extents [0.5, 0.0] must be positive"),
+        "{e}"
+    );
+    let e = bad_scene(&|s| {
+        s.wall = Some(RectRecord {
+            center: [f64::NAN, 0.0, 0.0],
+            ..table
+        })
+    });
+    assert!(
+        e.contains("scene wall: a centre, axis or half extent is not finite"),
+        "{e}"
+    );
+    let e = bad_scene(&|s| {
+        s.clutter = vec![BlobRecord {
+            center: [0.0, 0.0, 1.0],
+            radius: -0.1,
+        }]
+    });
+    assert!(e.contains("clutter blob 0") && e.contains("radius -0.1"), "{e}");
     let mut shard = read_shard(path).unwrap();
     shard.sequences[2].frames[4].vertices[1][2] = f32::NAN;
     let e = decode_shard(&encode_shard(&shard)).unwrap_err();

@@ -219,7 +219,10 @@ fn a_checkpoint_with_bad_adam_moments_is_refused() {
         m[0] = f32::INFINITY;
     }
     let e = write("m.ckpt", &f);
-    assert!(e.contains("non-finite Adam first moments") && e.contains("m.ckpt"), "{e}");
+    assert!(
+        e.contains("non-finite Adam first moments") && e.contains("m.ckpt"),
+        "{e}"
+    );
     let mut f = good.clone();
     if let Some((_, v)) = f.adam.as_mut() {
         v[1] = -1e-3;

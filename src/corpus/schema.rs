@@ -134,6 +134,35 @@ pub struct RectRecord {
     pub half: [f64; 2],
 }
 
+impl RectRecord {
+    /// Checks the rectangle can be rendered: finite, unit axes at right angles, positive
+    /// half extents; the error names what is wrong.
+    pub fn check(&self) -> std::result::Result<(), String> {
+        // The axes are written from unit vectors in f64: far tighter than this.
+        const TOL: f64 = 1e-6;
+        let dot = |a: &[f64; 3], b: &[f64; 3]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+        let all = [self.center, self.e1, self.e2].into_iter().flatten().chain(self.half);
+        if !all.into_iter().all(f64::is_finite) {
+            return Err("a centre, axis or half extent is not finite".into());
+        }
+        for (name, e) in [("e1", &self.e1), ("e2", &self.e2)] {
+            if (dot(e, e).sqrt() - 1.0).abs() > TOL {
+                return Err(format!("axis {name} {e:?} is not a unit vector"));
+            }
+        }
+        if dot(&self.e1, &self.e2).abs() > TOL {
+            return Err(format!(
+                "axes e1 {:?} and e2 {:?} are not at right angles",
+                self.e1, self.e2
+            ));
+        }
+        if !self.half.iter().all(|&h| h > 0.0) {
+            return Err(format!("half extents {:?} must be positive", self.half));
+        }
+        Ok(())
+    }
+}
+
 /// A distractor sphere.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -470,6 +499,21 @@ impl SequenceRecord {
                 self.scene.clutter.len(),
                 crate::sim::scene::MAX_CLUTTER
             ));
+        }
+        for (what, rect) in [("table", &self.scene.table), ("wall", &self.scene.wall)] {
+            if let Some(r) = rect
+                && let Err(reason) = r.check()
+            {
+                return Err(format!("sequence {}: scene {what}: {reason}", self.id));
+            }
+        }
+        for (i, b) in self.scene.clutter.iter().enumerate() {
+            if !(b.center.iter().all(|v| v.is_finite()) && b.radius.is_finite() && b.radius > 0.0) {
+                return Err(format!(
+                    "sequence {}: clutter blob {i} (centre {:?}, radius {}) is not valid",
+                    self.id, b.center, b.radius
+                ));
+            }
         }
         if self.observability.len() != chain.dof() {
             return Err(format!(
