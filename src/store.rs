@@ -48,13 +48,15 @@ const UNOWNED_TEMP_AGE: std::time::Duration = std::time::Duration::from_secs(360
 /// name, or no `/proc` to ask) counts as debris only once it is an hour old.
 pub fn remove_stale_temps(dir: &Path) -> Result<usize> {
     let mut removed = 0;
+    // Whether writers can be asked after at all: once, not once a file.
+    let proc_fs = Path::new("/proc/self").exists();
     for entry in std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))? {
         let entry = entry.map_err(|e| Error::io(dir, e))?;
         let name = entry.file_name();
         let Some(stem) = name.to_str().and_then(|n| n.strip_suffix(TMP_SUFFIX)) else {
             continue;
         };
-        if is_debris(stem, &entry.path()) {
+        if is_debris(stem, &entry.path(), proc_fs) {
             std::fs::remove_file(entry.path()).map_err(|e| Error::io(entry.path(), e))?;
             removed += 1;
         }
@@ -63,10 +65,9 @@ pub fn remove_stale_temps(dir: &Path) -> Result<usize> {
 }
 
 /// Whether the temporary file at `path` (named `stem` + [`TMP_SUFFIX`]) was left by a
-/// writer that is gone.
-fn is_debris(stem: &str, path: &Path) -> bool {
+/// writer that is gone; `proc_fs` says whether `/proc` can tell which processes run.
+fn is_debris(stem: &str, path: &Path, proc_fs: bool) -> bool {
     let writer = stem.rsplit_once('.').and_then(|(_, pid)| pid.parse::<u32>().ok());
-    let proc_fs = Path::new("/proc/self").exists();
     match writer {
         Some(pid) if proc_fs => !Path::new("/proc").join(pid.to_string()).exists(),
         _ => std::fs::metadata(path)

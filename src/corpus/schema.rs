@@ -140,17 +140,16 @@ impl RectRecord {
     pub fn check(&self) -> std::result::Result<(), String> {
         // The axes are written from unit vectors in f64: far tighter than this.
         const TOL: f64 = 1e-6;
-        let dot = |a: &[f64; 3], b: &[f64; 3]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
         let all = [self.center, self.e1, self.e2].into_iter().flatten().chain(self.half);
         if !all.into_iter().all(f64::is_finite) {
             return Err("a centre, axis or half extent is not finite".into());
         }
-        for (name, e) in [("e1", &self.e1), ("e2", &self.e2)] {
-            if (dot(e, e).sqrt() - 1.0).abs() > TOL {
+        for (name, e) in [("e1", self.e1), ("e2", self.e2)] {
+            if (Vector3::from(e).norm() - 1.0).abs() > TOL {
                 return Err(format!("axis {name} {e:?} is not a unit vector"));
             }
         }
-        if dot(&self.e1, &self.e2).abs() > TOL {
+        if Vector3::from(self.e1).dot(&Vector3::from(self.e2)).abs() > TOL {
             return Err(format!(
                 "axes e1 {:?} and e2 {:?} are not at right angles",
                 self.e1, self.e2
