@@ -41,6 +41,10 @@ const CONTACT_MERGE_M: f64 = 0.08;
 /// (Seed 7001, geometric, median total-length error: 11.1 / 10.9 / 11.5 / 11.2 mm at a
 /// cut of 0.8 / 0.9 / 0.95 / 0.99.)
 const TIP_END_ON: f64 = 0.9;
+/// A frame reaches the arm's far end (and `tip_cut_m` applies) when its centre curve ends
+/// within this of the 90th percentile of the ends seen so far, metres: a frame cut short
+/// by occlusion or the field of view ends at no end cap.
+const FAR_END_SLACK_M: f64 = 0.05;
 /// Largest link radius a cylinder fit may return, metres.
 const MAX_RADIUS_M: f64 = 0.25;
 /// The hinge fit's still part must lie below this fraction of `onset_still_m`: a part
@@ -927,9 +931,10 @@ impl Estimator for GeometricEstimator {
 
     fn observe(&mut self, frame: &ArmFrame<'_>) {
         let base = self.base_contact();
+        let far = nearest_rank(&self.arc_ends, 0.9);
         let fit = frame
             .support
-            .and_then(|s| fit_frame(&self.cfg, frame.index as u32, frame.points, s, base));
+            .and_then(|s| fit_frame(&self.cfg, frame.index as u32, frame.points, s, base, far));
         self.fold(fit);
     }
 
@@ -1042,6 +1047,7 @@ fn fit_frame(
     points: &[P],
     support: Plane,
     base_hint: Option<V>,
+    far_end: Option<f64>,
 ) -> Option<(FrameFit, FrameEvidence)> {
     let stride = points.len().div_ceil(cfg.max_points).max(1);
     let pts: Vec<P> = points
@@ -1246,6 +1252,22 @@ fn fit_frame(
             }
         }
     }
+
+    // The end cap bends the curve just before its end: in a frame that reaches the arm's
+    // far end, neither the corners there nor the arc they sit on are evidence. (The breaks
+    // stay, for the last axis.)
+    let evidence_corners = if cfg.tip_cut_m > 0.0 && far_end.is_none_or(|e| poly_max >= e - FAR_END_SLACK_M) {
+        let cut = poly_max - cfg.tip_cut_m;
+        if let Some(last) = spans.last_mut() {
+            last[1] = last[1].min(cut);
+            if last[1] <= last[0] {
+                spans.pop();
+            }
+        }
+        evidence_corners.into_iter().filter(|&s| s <= cut).collect()
+    } else {
+        evidence_corners
+    };
 
     // Link axes between consecutive corners (and the base and tip).
     let margin = cfg.link_margin_m;
@@ -2286,7 +2308,7 @@ mod tests {
             };
             let mut g = GeometricEstimator::new(cfg.clone(), [1, 2]);
             for k in 0..40 {
-                let fit = fit_frame(&cfg, k, &arm, support, None);
+                let fit = fit_frame(&cfg, k, &arm, support, None, None);
                 if let Some((_, ev)) = &fit {
                     assert!(ev.corners.is_empty(), "an 8° bend shows no corner: {:?}", ev.corners);
                 }
@@ -2315,6 +2337,36 @@ mod tests {
     }
 
     #[test]
+    fn the_last_stretch_of_a_frame_that_reaches_the_far_end_is_no_evidence() {
+        let support = Plane {
+            normal: [0.0, 0.0, 1.0],
+            offset: 0.0,
+        };
+        // A joint at arc 0.5 m with only 0.15 m of link after it.
+        let joint = V::new(0.0, 0.0, 0.5);
+        let arm = seen_from_the_side(&[V::zeros(), joint, joint + V::new(0.15, 0.0, 0.0)]);
+        let mut cfg = crate::config::Config::default().geometric;
+        let evidence = |cfg: &GeometricConfig, far_end: Option<f64>| {
+            let (_, ev) = fit_frame(cfg, 0, &arm, support, None, far_end).unwrap();
+            let at_joint = ev.corners.iter().any(|s| (s - 0.5).abs() < 0.05);
+            (at_joint, ev.visible(0.48), ev.arc_max)
+        };
+        // The default cut leaves the joint's corner in.
+        let (kept, seen, end) = evidence(&cfg, None);
+        assert!(kept && seen, "the joint 15 cm before the end counts");
+        // A cut past the joint takes its corner and the arc it sits on...
+        cfg.tip_cut_m = 0.2;
+        assert_eq!(evidence(&cfg, None), (false, false, end));
+        assert_eq!(evidence(&cfg, Some(end)), (false, false, end));
+        // ...only where the frame reaches the far end: one whose curve ends short of where
+        // the others end (an occluded or cut-off arm) has no end cap there.
+        assert_eq!(evidence(&cfg, Some(end + 0.2)), (true, true, end));
+        // 0 turns the rule off.
+        cfg.tip_cut_m = 0.0;
+        assert_eq!(evidence(&cfg, None), (true, true, end));
+    }
+
+    #[test]
     fn the_corner_a_sharp_fold_adds_before_its_joint_counts_for_nothing() {
         let support = Plane {
             normal: [0.0, 0.0, 1.0],
@@ -2322,7 +2374,7 @@ mod tests {
         };
         let mut cfg = crate::config::Config::default().geometric;
         let corners = |cfg: &GeometricConfig, bend: f64| {
-            let (_, ev) = fit_frame(cfg, 0, &bent_arm_seen_from_the_side(bend), support, None).unwrap();
+            let (_, ev) = fit_frame(cfg, 0, &bent_arm_seen_from_the_side(bend), support, None, None).unwrap();
             ev.corners
         };
         // Folded by 150°, the surfaces meet about 15 cm before the joint (arc 0.5 m): the
@@ -2347,7 +2399,7 @@ mod tests {
             V::new(0.3, 0.0, 0.5),
             V::new(0.3, 0.0, 0.1),
         ]);
-        let (_, ev) = fit_frame(&cfg, 0, &u, support, None).unwrap();
+        let (_, ev) = fit_frame(&cfg, 0, &u, support, None, None).unwrap();
         // (The curve cuts each corner, so the arcs read a few centimetres short.)
         assert_eq!(ev.corners.len(), 2, "{:?}", ev.corners);
         for (s, joint) in ev.corners.iter().zip([0.5, 0.8]) {
