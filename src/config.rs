@@ -71,10 +71,10 @@ pub struct GeometricConfig {
     pub fold_deg: f64,
     /// Arc distance within which two corners can be one fold, metres.
     pub fold_span_m: f64,
-    /// In a frame whose centre curve reaches the arm's far end, the last this many radii
-    /// of the last link (as fitted in that frame) are no evidence: the end cap bends the
-    /// curve there whatever joint stands near. 0 turns the rule off.
-    pub tip_cut_radii: f64,
+    /// In a frame whose centre curve reaches the arm's far end, the last this much of it
+    /// is no evidence: the end cap bends the curve there (a corner 4-8 cm before the
+    /// end) whatever joint stands near. Metres; 0 turns the rule off.
+    pub tip_cut_m: f64,
     /// Arc length kept clear of each corner when fitting a link's axis, metres.
     pub link_margin_m: f64,
     /// Closest two joints (or a joint and the base or tip) may be along the chain, metres.
@@ -654,8 +654,8 @@ impl Config {
         ] {
             check(v.is_finite() && v > 0.0, || format!("geometric.{k} = {v}: must be > 0"))?;
         }
-        check(g.tip_cut_radii.is_finite() && g.tip_cut_radii >= 0.0, || {
-            format!("geometric.tip_cut_radii = {}: must be >= 0", g.tip_cut_radii)
+        check(g.tip_cut_m.is_finite() && g.tip_cut_m >= 0.0, || {
+            format!("geometric.tip_cut_m = {}: must be >= 0", g.tip_cut_m)
         })?;
         check((0.0..1.0).contains(&g.failure_share), || {
             format!("geometric.failure_share = {}: must lie in [0, 1)", g.failure_share)
@@ -798,8 +798,8 @@ mod tests {
         for (from, to, key) in [
             ("fold_deg = 130.0", "fold_deg = 200.0", "geometric.fold_deg"),
             ("fold_span_m = 0.15", "fold_span_m = 0.0", "geometric.fold_span_m"),
-            ("tip_cut_radii = 2.5", "tip_cut_radii = -2.5", "geometric.tip_cut_radii"),
-            ("tip_cut_radii = 2.5", "tip_cut_radii = nan", "geometric.tip_cut_radii"),
+            ("tip_cut_m = 0.08", "tip_cut_m = -0.08", "geometric.tip_cut_m"),
+            ("tip_cut_m = 0.08", "tip_cut_m = nan", "geometric.tip_cut_m"),
             ("failure_share = 0.02", "failure_share = 1.0", "geometric.failure_share"),
             (
                 "failure_share = 0.02",

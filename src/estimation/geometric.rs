@@ -41,7 +41,7 @@ const CONTACT_MERGE_M: f64 = 0.08;
 /// (Seed 7001, geometric, median total-length error: 11.1 / 10.9 / 11.5 / 11.2 mm at a
 /// cut of 0.8 / 0.9 / 0.95 / 0.99.)
 const TIP_END_ON: f64 = 0.9;
-/// A frame reaches the arm's far end (and `tip_cut_radii` applies) when its centre curve ends
+/// A frame reaches the arm's far end (and `tip_cut_m` applies) when its centre curve ends
 /// within this of the 90th percentile of the ends seen so far, metres: a frame cut short
 /// by occlusion or the field of view ends at no end cap.
 const FAR_END_SLACK_M: f64 = 0.05;
@@ -1253,6 +1253,22 @@ fn fit_frame(
         }
     }
 
+    // The end cap bends the curve just before its end: in a frame that reaches the arm's
+    // far end, neither the corners there nor the arc they sit on are evidence. (The breaks
+    // stay, for the last axis.)
+    let evidence_corners = if cfg.tip_cut_m > 0.0 && far_end.is_none_or(|e| poly_max >= e - FAR_END_SLACK_M) {
+        let cut = poly_max - cfg.tip_cut_m;
+        if let Some(last) = spans.last_mut() {
+            last[1] = last[1].min(cut);
+            if last[1] <= last[0] {
+                spans.pop();
+            }
+        }
+        evidence_corners.into_iter().filter(|&s| s <= cut).collect()
+    } else {
+        evidence_corners
+    };
+
     // Link axes between consecutive corners (and the base and tip).
     let margin = cfg.link_margin_m;
     let mut bounds = vec![0.0];
@@ -1278,31 +1294,6 @@ fn fit_frame(
             fit_axis(&sel, chord(&curve)?)
         })
         .collect();
-
-    // The end cap bends the curve just before its end: in a frame that reaches the arm's
-    // far end, neither the corners within `tip_cut_radii` radii of the last link (as fitted
-    // here) of the end nor the arc they sit on are evidence. The breaks stay, for the last
-    // axis and the tip; with no radius fitted there is no cut.
-    let tip_cut = axes
-        .last()
-        .copied()
-        .flatten()
-        .and_then(|a| a.radius)
-        .map(|r| cfg.tip_cut_radii * r)
-        .filter(|&c| c > 0.0 && far_end.is_none_or(|e| poly_max >= e - FAR_END_SLACK_M));
-    let evidence_corners = match tip_cut {
-        Some(c) => {
-            let cut = poly_max - c;
-            if let Some(last) = spans.last_mut() {
-                last[1] = last[1].min(cut);
-                if last[1] <= last[0] {
-                    spans.pop();
-                }
-            }
-            evidence_corners.into_iter().filter(|&s| s <= cut).collect()
-        }
-        None => evidence_corners,
-    };
 
     let mut vertices = Vec::with_capacity(corners.len());
     for (j, &s) in corners.iter().enumerate() {
@@ -2363,16 +2354,15 @@ mod tests {
         // The default cut leaves the joint's corner in.
         let (kept, seen, end) = evidence(&cfg, None);
         assert!(kept && seen, "the joint 15 cm before the end counts");
-        // A cut past the joint (6 radii of the 3 cm link, 18 cm) takes its corner and the
-        // arc it sits on...
-        cfg.tip_cut_radii = 6.0;
+        // A cut past the joint takes its corner and the arc it sits on...
+        cfg.tip_cut_m = 0.2;
         assert_eq!(evidence(&cfg, None), (false, false, end));
         assert_eq!(evidence(&cfg, Some(end)), (false, false, end));
         // ...only where the frame reaches the far end: one whose curve ends short of where
         // the others end (an occluded or cut-off arm) has no end cap there.
         assert_eq!(evidence(&cfg, Some(end + 0.2)), (true, true, end));
         // 0 turns the rule off.
-        cfg.tip_cut_radii = 0.0;
+        cfg.tip_cut_m = 0.0;
         assert_eq!(evidence(&cfg, None), (true, true, end));
     }
 
