@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Refit the geometric estimator's temperature and failure share and the fusion weights
-offline, from one `morph eval --outcomes` file (version 2, which carries each spec's final
-posterior). How the defaults were chosen: README, "Calibration".
+offline, from one `morph eval --outcomes` file (version 2 or 3: both carry each spec's
+final posterior, which is all this reads). How the defaults were chosen: README, "Calibration".
 
     morph eval --config T4-NO-SHARE.toml --corpus /tmp/c8 \
         --estimators geometric,pipeline --outcomes /tmp/c8.json
@@ -21,8 +21,9 @@ import numpy as np
 
 def load(path):
     doc = json.load(open(path))
-    if doc.get("schema") != "morph.eval.outcomes" or doc.get("version") != 2:
-        raise SystemExit(f"{path}: not a version 2 morph.eval.outcomes document")
+    # Version 3 only added per-joint errors, which this does not read.
+    if doc.get("schema") != "morph.eval.outcomes" or doc.get("version") not in (2, 3):
+        raise SystemExit(f"{path}: not a version 2 or 3 morph.eval.outcomes document")
     gi, pi = doc["specs"].index("geometric"), doc["specs"].index("pipeline")
     rows = doc["sequences"]
     geo = np.array([r["estimates"][gi]["posterior"] for r in rows])
