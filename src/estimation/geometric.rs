@@ -1220,7 +1220,7 @@ fn fit_frame(
                 }
         })
         .collect();
-    let evidence_corners: Vec<f64> = corners.iter().zip(&folded).filter(|x| !x.1).map(|x| *x.0).collect();
+    let mut evidence_corners: Vec<f64> = corners.iter().zip(&folded).filter(|x| !x.1).map(|x| *x.0).collect();
     let poly_max = poly_arc[poly_arc.len() - 1];
     // The bend at every bin, for the mean-bend record of joints too straight for corners.
     let bends: Vec<(f64, f64)> = (0..valid.len())
@@ -1256,18 +1256,15 @@ fn fit_frame(
     // The end cap bends the curve just before its end: in a frame that reaches the arm's
     // far end, neither the corners there nor the arc they sit on are evidence. (The breaks
     // stay, for the last axis.)
-    let evidence_corners = if cfg.tip_cut_m > 0.0 && far_end.is_none_or(|e| poly_max >= e - FAR_END_SLACK_M) {
+    if cfg.tip_cut_m > 0.0 && far_end.is_none_or(|e| poly_max >= e - FAR_END_SLACK_M) {
         let cut = poly_max - cfg.tip_cut_m;
-        if let Some(last) = spans.last_mut() {
-            last[1] = last[1].min(cut);
-            if last[1] <= last[0] {
-                spans.pop();
-            }
-        }
-        evidence_corners.into_iter().filter(|&s| s <= cut).collect()
-    } else {
-        evidence_corners
-    };
+        evidence_corners.retain(|&s| s <= cut);
+        // Every span, not only the last: a cut longer than the last run reaches the one before.
+        spans.retain_mut(|span| {
+            span[1] = span[1].min(cut);
+            span[1] > span[0]
+        });
+    }
 
     // Link axes between consecutive corners (and the base and tip).
     let margin = cfg.link_margin_m;
