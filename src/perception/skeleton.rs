@@ -157,6 +157,13 @@ impl Skeletoniser {
         let mut sizes = vec![0u32; k];
         let mut sse = vec![0f64; k];
         let mut farthest = vec![(0f32, 0u32); k];
+        // Hamerly's bounds: per point, an upper bound on the distance to its centroid and
+        // a lower bound on the distance to any other (metres). Where they part by more
+        // than f32 rounding could close, the assignment cannot change and the other
+        // centroids are not scanned; elsewhere the scan below runs as plain Lloyd's would.
+        let mut upper = vec![f64::INFINITY; pts.len()];
+        let mut lower = vec![0f64; pts.len()];
+        let mut moved = vec![0f64; k];
         for _ in 0..max_iterations {
             sums.iter_mut().for_each(|s| *s = [0.0; 3]);
             sizes.iter_mut().for_each(|s| *s = 0);
@@ -164,14 +171,32 @@ impl Skeletoniser {
             farthest.iter_mut().for_each(|f| *f = (-1.0, 0));
             let mut changed = 0usize;
             for (i, p) in pts.iter().enumerate() {
-                let (mut bj, mut bd) = (0usize, f32::INFINITY);
-                for (j, c) in centroids.iter().enumerate() {
-                    let d = d2(p, c);
-                    if d < bd {
-                        bd = d;
-                        bj = j;
+                let held = usize::from(self.assign[i]);
+                let mut kept = None;
+                if held < k && upper[i] * BOUND_MARGIN < lower[i] {
+                    let d = d2(p, &centroids[held]);
+                    upper[i] = f64::from(d).sqrt();
+                    if upper[i] * BOUND_MARGIN < lower[i] {
+                        kept = Some((held, d));
                     }
                 }
+                let (bj, bd) = kept.unwrap_or_else(|| {
+                    // The nearest (first of equals) and the distance to the next nearest.
+                    let (mut bj, mut bd, mut next) = (0usize, f32::INFINITY, f32::INFINITY);
+                    for (j, c) in centroids.iter().enumerate() {
+                        let d = d2(p, c);
+                        if d < bd {
+                            next = bd;
+                            bd = d;
+                            bj = j;
+                        } else if d < next {
+                            next = d;
+                        }
+                    }
+                    upper[i] = f64::from(bd).sqrt();
+                    lower[i] = f64::from(next).sqrt();
+                    (bj, bd)
+                });
                 if self.assign[i] != bj as u16 {
                     self.assign[i] = bj as u16;
                     changed += 1;
@@ -191,22 +216,20 @@ impl Skeletoniser {
             if changed * 500 <= pts.len() {
                 break;
             }
-            for j in 0..k {
-                if sizes[j] > 0 {
-                    let n = f64::from(sizes[j]);
-                    centroids[j] = [
-                        (sums[j][0] / n) as f32,
-                        (sums[j][1] / n) as f32,
-                        (sums[j][2] / n) as f32,
-                    ];
-                } else {
-                    // An empty cluster restarts at the worst-served point.
-                    let worst = (0..k)
-                        .max_by(|&a, &b| farthest[a].0.total_cmp(&farthest[b].0))
-                        .unwrap_or(0);
-                    centroids[j] = pts[farthest[worst].1 as usize];
-                    farthest[worst].0 = -1.0;
-                }
+            let before = centroids.clone();
+            update_centroids(&mut centroids, &sums, &sizes, &mut farthest, pts);
+            // Each bound moves by at most how far the centroids moved.
+            for (m, (a, b)) in moved.iter_mut().zip(before.iter().zip(&centroids)) {
+                *m = (0..3)
+                    .map(|x| (f64::from(a[x]) - f64::from(b[x])).powi(2))
+                    .sum::<f64>()
+                    .sqrt();
+            }
+            let (first, most, second) = two_largest(&moved);
+            for (i, &a) in self.assign.iter().enumerate() {
+                let a = usize::from(a);
+                upper[i] += moved[a];
+                lower[i] -= if a == first { second } else { most };
             }
         }
         Fit {
@@ -217,6 +240,46 @@ impl Skeletoniser {
             farthest,
         }
     }
+}
+
+/// Each centroid to the mean of its points; an empty cluster restarts at the worst-served
+/// point (the farthest of the cluster with the farthest, which is then spent).
+fn update_centroids(centroids: &mut [P], sums: &[[f64; 3]], sizes: &[u32], farthest: &mut [(f32, u32)], pts: &[P]) {
+    let k = centroids.len();
+    for j in 0..k {
+        if sizes[j] > 0 {
+            let n = f64::from(sizes[j]);
+            centroids[j] = [
+                (sums[j][0] / n) as f32,
+                (sums[j][1] / n) as f32,
+                (sums[j][2] / n) as f32,
+            ];
+        } else {
+            let worst = (0..k)
+                .max_by(|&a, &b| farthest[a].0.total_cmp(&farthest[b].0))
+                .unwrap_or(0);
+            centroids[j] = pts[farthest[worst].1 as usize];
+            farthest[worst].0 = -1.0;
+        }
+    }
+}
+
+/// How far Hamerly's bounds must part before a point keeps its centroid unscanned: far
+/// beyond the relative error of an f32 squared distance (a few 1e-7), so a point kept is
+/// one a full scan would keep too.
+const BOUND_MARGIN: f64 = 1.0 + 1e-4;
+
+/// Index of the largest value, the largest, and the largest of the others (0 for none).
+fn two_largest(values: &[f64]) -> (usize, f64, f64) {
+    let (mut at, mut most, mut second) = (usize::MAX, 0f64, 0f64);
+    for (i, &v) in values.iter().enumerate() {
+        if v > most {
+            (second, most, at) = (most, v, i);
+        } else if v > second {
+            second = v;
+        }
+    }
+    (at, most, second)
 }
 
 fn argmax(values: &[f32]) -> usize {
@@ -309,6 +372,7 @@ pub fn order_from_base(cents: &[P], base: Option<P>) -> Vec<P> {
 mod tests {
     use super::*;
     use crate::config::Config;
+    use crate::rng::Draw;
 
     fn line(n: usize, len: f32) -> Vec<P> {
         (0..n).map(|i| [0.0, 0.0, 1.0 + len * i as f32 / n as f32]).collect()
@@ -355,6 +419,87 @@ mod tests {
         let shifted: Vec<P> = line(2000, 1.0).into_iter().map(|p| [p[0] + 0.01, p[1], p[2]]).collect();
         let second = s.skeletonise(shifted, None);
         assert_eq!(first.points.len(), second.points.len());
+    }
+
+    /// Lloyd's iterations as `lloyd` ran them before Hamerly's bounds: every centroid
+    /// scanned for every point (the update step, which the bounds do not touch, shared).
+    fn plain_lloyd(pts: &[P], mut centroids: Vec<P>, max_iterations: usize) -> (Vec<P>, Vec<u16>, f64) {
+        let k = centroids.len();
+        let mut assign = vec![u16::MAX; pts.len()];
+        let mut cost = 0.0;
+        for _ in 0..max_iterations {
+            let (mut sums, mut sizes, mut far) = (vec![[0f64; 3]; k], vec![0u32; k], vec![(-1f32, 0u32); k]);
+            let mut changed = 0;
+            cost = 0.0;
+            for (i, p) in pts.iter().enumerate() {
+                let (mut bj, mut bd) = (0usize, f32::INFINITY);
+                for (j, c) in centroids.iter().enumerate() {
+                    if d2(p, c) < bd {
+                        (bj, bd) = (j, d2(p, c));
+                    }
+                }
+                if assign[i] != bj as u16 {
+                    assign[i] = bj as u16;
+                    changed += 1;
+                }
+                (0..3).for_each(|a| sums[bj][a] += f64::from(p[a]));
+                sizes[bj] += 1;
+                cost += f64::from(bd);
+                if bd > far[bj].0 {
+                    far[bj] = (bd, i as u32);
+                }
+            }
+            if changed * 500 <= pts.len() {
+                break;
+            }
+            update_centroids(&mut centroids, &sums, &sizes, &mut far, pts);
+        }
+        (centroids, assign, cost)
+    }
+
+    #[test]
+    fn bounded_lloyd_gives_what_a_full_scan_gives() {
+        // Noisy bent tubes, on a 1 mm grid so that many distances tie exactly, from starts
+        // that leave clusters empty (two centroids on one point) and from spread ones.
+        let mut rng = crate::rng::stream(5, 0);
+        let mut checked = 0;
+        for trial in 0..12 {
+            let n = 300 + 150 * trial;
+            let pts: Vec<P> = (0..n)
+                .map(|i| {
+                    let t = i as f32 / n as f32;
+                    let bend = if t < 0.5 { [t, 0.0] } else { [0.5, t - 0.5] };
+                    let mut p = [bend[0], bend[1], 2.0];
+                    for v in &mut p {
+                        *v += 0.02 * (rng.uniform(-1.0, 1.0) as f32);
+                        if trial % 2 == 0 {
+                            *v = (*v * 1000.0).round() / 1000.0;
+                        }
+                    }
+                    p
+                })
+                .collect();
+            let k = 5 + trial % 10;
+            let mut start: Vec<P> = (0..k).map(|j| pts[j * n / k]).collect();
+            if trial % 3 == 0 {
+                start[1] = start[0];
+            }
+            for iterations in [1, 4, 25] {
+                let mut s = Skeletoniser::new(Config::default().skeleton);
+                s.points = pts.clone();
+                let fit = s.lloyd(start.clone(), iterations);
+                let (centroids, assign, cost) = plain_lloyd(&pts, start.clone(), iterations);
+                assert_eq!(fit.centroids, centroids, "trial {trial}, {iterations} iterations");
+                assert_eq!(s.assign, assign, "trial {trial}, {iterations} iterations");
+                assert!(
+                    (fit.cost - cost).abs() <= 1e-9 * cost.max(1.0),
+                    "{} against {cost}",
+                    fit.cost
+                );
+                checked += 1;
+            }
+        }
+        assert_eq!(checked, 36);
     }
 
     #[test]
