@@ -269,7 +269,8 @@ fn update_centroids(centroids: &mut [P], sums: &[[f64; 3]], sizes: &[u32], farth
 /// one a full scan would keep too.
 const BOUND_MARGIN: f64 = 1.0 + 1e-4;
 
-/// Index of the largest value, the largest, and the largest of the others (0 for none).
+/// Index of the largest value (`usize::MAX` when none is above 0), the largest, and the
+/// largest of the others (0 where there are none).
 fn two_largest(values: &[f64]) -> (usize, f64, f64) {
     let (mut at, mut most, mut second) = (usize::MAX, 0f64, 0f64);
     for (i, &v) in values.iter().enumerate() {
@@ -434,8 +435,9 @@ mod tests {
             for (i, p) in pts.iter().enumerate() {
                 let (mut bj, mut bd) = (0usize, f32::INFINITY);
                 for (j, c) in centroids.iter().enumerate() {
-                    if d2(p, c) < bd {
-                        (bj, bd) = (j, d2(p, c));
+                    let d = d2(p, c);
+                    if d < bd {
+                        (bj, bd) = (j, d);
                     }
                 }
                 if assign[i] != bj as u16 {
