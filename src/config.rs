@@ -38,6 +38,39 @@ pub struct Config {
     /// are left out of what a corpus manifest records (and a manifest without them reads).
     #[serde(default, skip_serializing)]
     pub geometric: GeometricConfig,
+    /// The capsule-chain estimator (left out of corpus manifests, as `geometric` is).
+    #[serde(default, skip_serializing)]
+    pub capsule: CapsuleConfig,
+}
+
+/// Parameters of the capsule-chain estimator (a chain of capsules fitted to every frame).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CapsuleConfig {
+    /// Points fitted per frame (evenly subsampled).
+    pub max_points: usize,
+    /// Bin of the centre curve the fresh starts are drawn through, metres.
+    pub bin_m: f64,
+    /// Residuals beyond this many noise sigmas count linearly (Huber), not squared.
+    pub huber_sigmas: f64,
+    /// Factor on the sensor's axial noise model.
+    pub noise_scale: f64,
+    /// Least noise sigma, metres.
+    pub sigma_floor_m: f64,
+    /// Levenberg–Marquardt iterations per start.
+    pub iterations: usize,
+    /// What each joint costs per frame it is fitted in, nats.
+    pub joint_penalty: f64,
+    /// The evidence is divided by this before the failure share is mixed in.
+    pub temperature: f64,
+    /// Share of sequences in which the fit fails wholesale and says nothing.
+    pub failure_share: f64,
+}
+
+impl Default for CapsuleConfig {
+    fn default() -> Self {
+        Config::default().capsule
+    }
 }
 
 /// Parameters of the geometric (training-free) chain estimator.
@@ -768,6 +801,23 @@ impl Config {
         check(c.shard_size >= 1 && c.shard_size <= u32::MAX as usize, || {
             "corpus.shard_size must lie in [1, 2^32)".into()
         })?;
+        let c = &self.capsule;
+        for (k, v) in [
+            ("bin_m", c.bin_m),
+            ("huber_sigmas", c.huber_sigmas),
+            ("noise_scale", c.noise_scale),
+            ("sigma_floor_m", c.sigma_floor_m),
+            ("joint_penalty", c.joint_penalty),
+            ("temperature", c.temperature),
+        ] {
+            check(v.is_finite() && v > 0.0, || format!("capsule.{k} = {v}: must be > 0"))?;
+        }
+        check(c.max_points >= 32 && c.iterations >= 1, || {
+            "capsule: max_points >= 32 and iterations >= 1 are needed".into()
+        })?;
+        check((0.0..1.0).contains(&c.failure_share), || {
+            format!("capsule.failure_share = {}: must lie in [0, 1)", c.failure_share)
+        })?;
         Ok(())
     }
 }
@@ -811,6 +861,9 @@ mod tests {
             ("spill_dip = 0.2", "spill_dip = -0.2", "geometric.spill_dip"),
             ("bin_m = 0.01", "bin_m = 1e-9", "geometric.bin_m"),
             ("smooth_m = 0.02", "smooth_m = 1e30", "geometric.smooth_m"),
+            ("joint_penalty = 40.0", "joint_penalty = 0.0", "capsule.joint_penalty"),
+            ("huber_sigmas = 2.0", "huber_sigmas = nan", "capsule.huber_sigmas"),
+            ("max_points = 400", "max_points = 4", "capsule: max_points"),
         ] {
             assert!(DEFAULT_TOML.contains(from), "{from}");
             let e = Config::from_toml_str(&DEFAULT_TOML.replace(from, to))

@@ -207,6 +207,7 @@ fn prepare(dir: &Path, manifest: &Manifest) -> Result<()> {
         let mut existing = Manifest::read(dir)?;
         // Estimation settings are not recorded; they cannot make a corpus differ.
         existing.config.geometric = manifest.config.geometric.clone();
+        existing.config.capsule = manifest.config.capsule.clone();
         if &existing != manifest {
             let mut diffs = Vec::new();
             if existing.seed != manifest.seed {

@@ -113,9 +113,8 @@ pub struct GeometricEstimator {
     tip_arcs: Vec<f64>,
     /// Arc length of the centre curve's end per frame.
     arc_ends: Vec<f64>,
-    /// Places on the support plane where the arm met it, with how many frames showed each:
-    /// the base is the one that stays, a tip dipping to the plane comes and goes.
-    contacts: Vec<Contact>,
+    /// Where the arm met the support plane.
+    contacts: Contacts,
     /// Centre curves of the last `motion_lag_frames` fitted frames, oldest first (frames
     /// that gave no fit are skipped, so the lag spans them too).
     recent: VecDeque<Vec<(f64, V)>>,
@@ -171,6 +170,32 @@ struct Contact {
     frames: u32,
 }
 
+/// Places on the support plane where the arm met it, with how many frames showed each:
+/// the base is the one that stays, a tip dipping to the plane comes and goes.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Contacts(Vec<Contact>);
+
+impl Contacts {
+    /// The contact seen in the most frames: where the base stands.
+    pub(crate) fn base(&self) -> Option<V> {
+        self.0.iter().max_by_key(|c| c.frames).map(|c| c.centre)
+    }
+
+    /// Counts a frame's contacts, merging each with a known one within `CONTACT_MERGE_M`.
+    pub(crate) fn note(&mut self, seen: &[V]) {
+        for &c in seen {
+            match self.0.iter_mut().find(|k| (k.centre - c).norm() <= CONTACT_MERGE_M) {
+                Some(k) => {
+                    k.frames += 1;
+                    // Running mean: the base does not move, so its estimate settles.
+                    k.centre += (c - k.centre) / k.frames as f64;
+                }
+                None => self.0.push(Contact { centre: c, frames: 1 }),
+            }
+        }
+    }
+}
+
 impl GeometricEstimator {
     /// An estimator choosing among `link_counts[0]..=link_counts[1]` links.
     pub fn new(cfg: GeometricConfig, link_counts: [usize; 2]) -> Self {
@@ -183,7 +208,7 @@ impl GeometricEstimator {
             arc_max: 0.0,
             tip_arcs: Vec::new(),
             arc_ends: Vec::new(),
-            contacts: Vec::new(),
+            contacts: Contacts::default(),
             recent: VecDeque::new(),
             onset_frames: 0,
             evidence: Priors::new(&cfg),
@@ -194,25 +219,12 @@ impl GeometricEstimator {
 
     /// The contact seen in the most frames: where the base stands.
     fn base_contact(&self) -> Option<V> {
-        self.contacts.iter().max_by_key(|c| c.frames).map(|c| c.centre)
+        self.contacts.base()
     }
 
-    /// Counts this frame's contacts, merging each with a known one within `CONTACT_MERGE_M`.
+    /// Counts this frame's contacts (see [`Contacts::note`]).
     fn note_contacts(&mut self, seen: &[V]) {
-        for &c in seen {
-            match self
-                .contacts
-                .iter_mut()
-                .find(|k| (k.centre - c).norm() <= CONTACT_MERGE_M)
-            {
-                Some(k) => {
-                    k.frames += 1;
-                    // Running mean: the base does not move, so its estimate settles.
-                    k.centre += (c - k.centre) / k.frames as f64;
-                }
-                None => self.contacts.push(Contact { centre: c, frames: 1 }),
-            }
-        }
+        self.contacts.note(seen);
     }
 
     fn cell_of(&self, s: f64) -> usize {
@@ -1000,7 +1012,7 @@ impl Estimator for GeometricEstimator {
 /// behind them failed and says nothing (uniform), otherwise they hold. Normalised to sum to
 /// one in probability; `share = 0` leaves the normalised `ll`. A count `ll` rules out
 /// (-inf) keeps `share / K`; a NaN stays NaN (no evidence, to the belief) and takes no part.
-fn with_failure_share(ll: &[f64], share: f64) -> Vec<f64> {
+pub(crate) fn with_failure_share(ll: &[f64], share: f64) -> Vec<f64> {
     // In log space throughout, so that with no share a count far below the others keeps
     // its finite (normalised) score instead of underflowing to "ruled out".
     let total = ll
@@ -1372,7 +1384,7 @@ fn tip_of(a: &Axis, r: f64, reach: f64) -> Option<V> {
 /// (infinite where unreachable), and the centres of every contact with the support plane;
 /// the walk starts from the contact nearest `base_hint` (the largest without one), and
 /// pieces split off by occlusion join nearest first, each walked from its closest point.
-fn geodesic_from_base(
+pub(crate) fn geodesic_from_base(
     cfg: &GeometricConfig,
     pts: &[P],
     height: &dyn Fn(&P) -> f64,
@@ -1983,6 +1995,7 @@ fn ln_gamma(x: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::estimation::fixtures::tube;
 
     #[test]
     fn tabulated_evidence_matches_the_beta_function() {
@@ -2212,28 +2225,6 @@ mod tests {
         let ll = est.estimate().log_likelihood;
         assert!(ll[0].is_finite(), "{ll:?}");
         assert!(ll[1..].iter().all(|&x| x == ll[0]), "{ll:?}");
-    }
-
-    /// Surface points of a tube of radius `r` along the polyline `corners` (z ≥ 0 only).
-    fn tube(corners: &[V], r: f64) -> Vec<P> {
-        let mut pts = Vec::new();
-        for w in corners.windows(2) {
-            let (a, b) = (w[0], w[1]);
-            let d = (b - a).normalize();
-            let u = if d.z.abs() > 0.9 { V::x() } else { V::z() }.cross(&d).normalize();
-            let v = d.cross(&u);
-            let steps = ((b - a).norm() / 0.005) as usize;
-            for k in 0..=steps {
-                for m in 0..16 {
-                    let phi = m as f64 * std::f64::consts::TAU / 16.0;
-                    let p = a + (b - a) * (k as f64 / steps as f64) + (u * phi.cos() + v * phi.sin()) * r;
-                    if p.z >= 0.0 {
-                        pts.push([p.x as f32, p.y as f32, p.z as f32]);
-                    }
-                }
-            }
-        }
-        pts
     }
 
     /// Surface points of a bent arm whose tip comes down to touch the support plane

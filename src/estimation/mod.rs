@@ -5,6 +5,7 @@
 //! per link count and, per count, the chain it believes in. The belief ([`crate::belief`])
 //! fuses estimates into a posterior.
 
+pub mod capsule;
 pub mod geometric;
 pub mod learned;
 
@@ -111,4 +112,35 @@ pub trait Estimator: Send {
     fn estimate(&self) -> Estimate;
     /// Forgets everything (a new arm, or the arm was lost).
     fn reset(&mut self);
+}
+
+/// Synthetic arms shared by the estimators' tests.
+#[cfg(test)]
+pub(crate) mod fixtures {
+    use super::P;
+    use nalgebra::Vector3;
+
+    type V = Vector3<f64>;
+
+    /// Surface points of a tube of radius `r` along the polyline `corners` (z ≥ 0 only).
+    pub(crate) fn tube(corners: &[V], r: f64) -> Vec<P> {
+        let mut pts = Vec::new();
+        for w in corners.windows(2) {
+            let (a, b) = (w[0], w[1]);
+            let d = (b - a).normalize();
+            let u = if d.z.abs() > 0.9 { V::x() } else { V::z() }.cross(&d).normalize();
+            let v = d.cross(&u);
+            let steps = ((b - a).norm() / 0.005) as usize;
+            for k in 0..=steps {
+                for m in 0..16 {
+                    let phi = m as f64 * std::f64::consts::TAU / 16.0;
+                    let p = a + (b - a) * (k as f64 / steps as f64) + (u * phi.cos() + v * phi.sin()) * r;
+                    if p.z >= 0.0 {
+                        pts.push([p.x as f32, p.y as f32, p.z as f32]);
+                    }
+                }
+            }
+        }
+        pts
+    }
 }

@@ -182,7 +182,7 @@ pub struct EstimatorSpec {
 
 /// The estimators `eval` knows, by name. A name may fuse several with `+`, each with
 /// weight 1 or the tempering exponent written after a `^` (`geometric+pipeline^0.5`).
-pub const KNOWN_ESTIMATORS: &[&str] = &[GEOMETRIC, "holistic", "pipeline", SKELETON_SPAN];
+pub const KNOWN_ESTIMATORS: &[&str] = &[GEOMETRIC, "capsule", "holistic", "pipeline", SKELETON_SPAN];
 
 /// Where the chain's base stands in `setup`'s camera frame: the hint the skeletoniser
 /// orders its centroids from, as perception's tracking would give it.
@@ -242,6 +242,16 @@ pub fn estimator_specs(names: &[String], models_dir: Option<&Path>, cfg: &Config
                 GEOMETRIC => {
                     let (g, counts) = (cfg.geometric.clone(), cfg.chain.link_count);
                     Box::new(move || Box::new(GeometricEstimator::new(g.clone(), counts)) as Box<dyn Estimator>)
+                }
+                "capsule" => {
+                    let (c, g, counts) = (cfg.capsule.clone(), cfg.geometric.clone(), cfg.chain.link_count);
+                    Box::new(move || {
+                        Box::new(crate::estimation::capsule::CapsuleEstimator::new(
+                            c.clone(),
+                            g.clone(),
+                            counts,
+                        )) as Box<dyn Estimator>
+                    })
                 }
                 #[cfg(feature = "learned")]
                 kind @ ("holistic" | "pipeline") => {
@@ -735,6 +745,7 @@ pub fn evaluate(
     let mut manifest = Manifest::read(&opts.corpus)?;
     // Estimation settings are not recorded in a manifest and may differ freely.
     manifest.config.geometric = cfg.geometric.clone();
+    manifest.config.capsule = cfg.capsule.clone();
     if manifest.config != *cfg {
         tracing::warn!(
             corpus = %opts.corpus.display(),

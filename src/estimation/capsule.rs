@@ -1,0 +1,619 @@
+//! Capsule-chain fit: each frame's arm points are fitted, for every link count, by a chain
+//! of capsules (the links' own shape: a cylinder with round ends), and a count's evidence is
+//! how well its chain fits the surface, less a price per joint.
+//!
+//! The geometric estimator reads corners off a centre curve, which rounds every bend; a
+//! union of capsules is the arm's surface itself, so a straight link split in two fits no
+//! better than one, while a joint bent a few degrees moves every point past it.
+
+use std::collections::VecDeque;
+
+use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
+
+use crate::config::{CapsuleConfig, GeometricConfig};
+use crate::estimation::geometric::{Contacts, geodesic_from_base, with_failure_share};
+use crate::estimation::{ArmFrame, Estimate, Estimator, Hypothesis, JointEstimate, LinkEstimate, P};
+use crate::stats::{median, median_deviation_sorted};
+
+type V = Vector3<f64>;
+
+/// The base stands still: a prior of this sigma ties each frame's base to the contact.
+const BASE_SIGMA_M: f64 = 0.01;
+/// Loose prior on a link's radius: mean and sigma, metres.
+const RADIUS_PRIOR_M: f64 = 0.03;
+const RADIUS_SIGMA_M: f64 = 0.03;
+/// Fits whose link lengths are kept (10 s at 30 Hz): a long watch's memory stays bounded.
+const LENGTH_HISTORY: usize = 300;
+/// Least sigma reported for a link length, metres.
+const MIN_LENGTH_SIGMA_M: f64 = 0.001;
+
+/// One frame's chain for one count: vertices base..tip and a radius per link.
+#[derive(Debug, Clone)]
+struct Fit {
+    verts: Vec<V>,
+    radii: Vec<f64>,
+    cost: f64,
+}
+
+/// One count's record: its last fit (the next frame's start), the summed cost, the link
+/// lengths of the last `LENGTH_HISTORY` fits and its joints.
+#[derive(Debug, Clone, Default)]
+struct Track {
+    last: Option<Fit>,
+    cost_sum: f64,
+    lengths: VecDeque<Vec<f64>>,
+    joints: Vec<JointRecord>,
+}
+
+/// One joint of a count's chain across the frames it was fitted in.
+#[derive(Debug, Clone, Copy)]
+struct JointRecord {
+    /// The last frame fitted, its centre there and the bend plane's normal.
+    frame: u32,
+    position: V,
+    axis: V,
+    /// Smallest and largest bend seen, radians.
+    range: [f64; 2],
+    frames: u32,
+}
+
+/// Training-free estimator that fits a capsule chain per count to every frame.
+#[derive(Debug, Clone)]
+pub struct CapsuleEstimator {
+    walk: GeometricConfig,
+    cfg: CapsuleConfig,
+    min_links: u32,
+    max_links: u32,
+    frames: u32,
+    tracks: Vec<Track>,
+    /// Where the arm met the support plane: the base is the contact that stays.
+    contacts: Contacts,
+}
+
+impl CapsuleEstimator {
+    /// An estimator choosing among `link_counts[0]..=link_counts[1]` links; `walk` configures
+    /// the geodesic walk that orders the points from the base.
+    pub fn new(cfg: CapsuleConfig, walk: GeometricConfig, link_counts: [usize; 2]) -> Self {
+        let min_links = link_counts[0].max(1) as u32;
+        let max_links = link_counts[1].max(link_counts[0]).max(1) as u32;
+        Self {
+            walk,
+            cfg,
+            min_links,
+            max_links,
+            frames: 0,
+            tracks: vec![Track::default(); (max_links - min_links + 1) as usize],
+            contacts: Contacts::default(),
+        }
+    }
+}
+
+/// Axial depth noise of the Kinect v2 at range `z` (NOTES.md), metres.
+fn sigma_at(z: f64, floor: f64) -> f64 {
+    let mm = 1.5 - 0.5 * z + 0.3 * z * z;
+    (mm * 1e-3).max(floor)
+}
+
+/// Folds one frame's chain into its joints' records (joint j between links j and j + 1).
+fn note_joints(records: &mut Vec<JointRecord>, verts: &[V], frame: u32) {
+    for j in 1..verts.len().saturating_sub(1) {
+        let (a, b) = (verts[j] - verts[j - 1], verts[j + 1] - verts[j]);
+        let bend = a.angle(&b);
+        let normal = a.cross(&b);
+        let i = j - 1;
+        if records.len() <= i {
+            records.push(JointRecord {
+                frame,
+                position: verts[j],
+                axis: V::zeros(),
+                range: [bend, bend],
+                frames: 0,
+            });
+        }
+        let r = &mut records[i];
+        r.frame = frame;
+        r.position = verts[j];
+        // A straight joint has no bend plane: the last one seen stands.
+        if normal.norm() > 1e-9 {
+            r.axis = normal.normalize();
+        }
+        r.range = [r.range[0].min(bend), r.range[1].max(bend)];
+        r.frames += 1;
+    }
+}
+
+/// Closest point parameter and distance from `p` to the segment `a`–`b`.
+#[inline]
+fn seg_closest(p: &V, a: &V, b: &V) -> (f64, V, f64) {
+    let ab = b - a;
+    let l2 = ab.norm_squared();
+    let t = if l2 > 1e-18 {
+        ((p - a).dot(&ab) / l2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    let c = a + ab * t;
+    let d = (p - c).norm();
+    (t, c, d)
+}
+
+/// Huber cost and IRLS weight of a normalised residual.
+#[inline]
+fn huber(x: f64, c: f64) -> (f64, f64) {
+    let a = x.abs();
+    if a <= c {
+        (0.5 * x * x, 1.0)
+    } else {
+        (c * a - 0.5 * c * c, c / a)
+    }
+}
+
+/// Data cost of a chain: the Huber sum of each point's signed distance from the union.
+fn chain_cost(pts: &[(V, f64)], verts: &[V], radii: &[f64], c: f64) -> f64 {
+    let mut cost = 0.0;
+    for (p, s) in pts {
+        let mut best = f64::INFINITY;
+        for (k, r) in radii.iter().enumerate() {
+            let (_, _, d) = seg_closest(p, &verts[k], &verts[k + 1]);
+            best = best.min(d - r);
+        }
+        cost += huber(best / s, c).0;
+    }
+    cost
+}
+
+/// Levenberg–Marquardt on the vertices and radii, the base held near `base`.
+fn refine(pts: &[(V, f64)], mut verts: Vec<V>, mut radii: Vec<f64>, base: Option<V>, prm: &CapsuleConfig) -> Fit {
+    let n = radii.len();
+    let dim = 3 * (n + 1) + n;
+    let c = prm.huber_sigmas;
+    let mut cost = chain_cost(pts, &verts, &radii, c);
+    let mut mu = 1e-3;
+    for _ in 0..prm.iterations {
+        let mut h = DMatrix::<f64>::zeros(dim, dim);
+        let mut g = DVector::<f64>::zeros(dim);
+        for (p, s) in pts {
+            let (mut best, mut bk, mut bt, mut bu) = (f64::INFINITY, 0, 0.0, V::zeros());
+            for (k, rk) in radii.iter().enumerate() {
+                let (t, cp, d) = seg_closest(p, &verts[k], &verts[k + 1]);
+                if d - rk < best {
+                    best = d - rk;
+                    bk = k;
+                    bt = t;
+                    bu = if d > 1e-12 { (p - cp) / d } else { V::zeros() };
+                }
+            }
+            let r = best / s;
+            let (_, w) = huber(r, c);
+            // d(residual)/d(params), scaled by 1/s.
+            let (a0, a1) = (3 * bk, 3 * (bk + 1));
+            let idx = [a0, a0 + 1, a0 + 2, a1, a1 + 1, a1 + 2, 3 * (n + 1) + bk];
+            let (ta, tb) = (-(1.0 - bt) / s, -bt / s);
+            let jac = [
+                ta * bu.x,
+                ta * bu.y,
+                ta * bu.z,
+                tb * bu.x,
+                tb * bu.y,
+                tb * bu.z,
+                -1.0 / s,
+            ];
+            for (&i, &ji) in idx.iter().zip(&jac) {
+                g[i] += w * ji * r;
+                for (&j, &jj) in idx.iter().zip(&jac) {
+                    h[(i, j)] += w * ji * jj;
+                }
+            }
+        }
+        if let Some(b) = base {
+            let wb = 1.0 / (BASE_SIGMA_M * BASE_SIGMA_M);
+            for (a, off) in (verts[0] - b).iter().enumerate() {
+                g[a] += wb * off;
+                h[(a, a)] += wb;
+            }
+        }
+        for (k, rk) in radii.iter().enumerate() {
+            let i = 3 * (n + 1) + k;
+            let wr = 1.0 / (RADIUS_SIGMA_M * RADIUS_SIGMA_M);
+            g[i] += wr * (rk - RADIUS_PRIOR_M);
+            h[(i, i)] += wr;
+        }
+        let mut improved = false;
+        for _ in 0..6 {
+            let mut a = h.clone();
+            for i in 0..dim {
+                a[(i, i)] += mu * (h[(i, i)] + 1.0);
+            }
+            let Some(chol) = a.cholesky() else {
+                mu *= 10.0;
+                continue;
+            };
+            let delta = chol.solve(&(-&g));
+            let nv: Vec<V> = (0..=n)
+                .map(|k| verts[k] + V::new(delta[3 * k], delta[3 * k + 1], delta[3 * k + 2]))
+                .collect();
+            let nr: Vec<f64> = (0..n)
+                .map(|k| (radii[k] + delta[3 * (n + 1) + k]).clamp(0.003, 0.2))
+                .collect();
+            let nc = chain_cost(pts, &nv, &nr, c);
+            if nc < cost {
+                verts = nv;
+                radii = nr;
+                cost = nc;
+                mu = (mu * 0.3).max(1e-7);
+                improved = true;
+                break;
+            }
+            mu *= 10.0;
+        }
+        if !improved {
+            break;
+        }
+    }
+    // Nothing pulls the tip back from past the last points when the end cap does not show
+    // (a link pointing away, or cut off): it then ends where its farthest point does.
+    let (a, b) = (verts[n - 1], verts[n]);
+    let axis = b - a;
+    let len = axis.norm();
+    if len > 1e-9 {
+        let u = axis / len;
+        let reach = pts
+            .iter()
+            .filter(|(p, _)| nearest_capsule(p, &verts, &radii) == n - 1)
+            .map(|(p, _)| (p - a).dot(&u))
+            .fold(f64::NEG_INFINITY, f64::max);
+        if reach.is_finite() && reach > 0.0 && reach < len {
+            verts[n] = a + u * reach;
+            cost = chain_cost(pts, &verts, &radii, c);
+        }
+    }
+    Fit { verts, radii, cost }
+}
+
+/// Which capsule's surface lies nearest `p`.
+fn nearest_capsule(p: &V, verts: &[V], radii: &[f64]) -> usize {
+    let mut best = (f64::INFINITY, 0);
+    for (k, r) in radii.iter().enumerate() {
+        let (_, _, d) = seg_closest(p, &verts[k], &verts[k + 1]);
+        if d - r < best.0 {
+            best = (d - r, k);
+        }
+    }
+    best.1
+}
+
+/// Optimal polylines with 1..=max_segs segments through `pts` (in order), vertices on
+/// points, first and last fixed: for each count the vertices (as indices).
+fn polyline_dp(pts: &[V], max_segs: usize) -> Vec<Option<Vec<usize>>> {
+    let m = pts.len();
+    let mut s1 = vec![V::zeros(); m + 1];
+    let mut s2 = vec![Matrix3::zeros(); m + 1];
+    for (i, p) in pts.iter().enumerate() {
+        s1[i + 1] = s1[i] + p;
+        s2[i + 1] = s2[i] + p * p.transpose();
+    }
+    let cost = |a: usize, b: usize| -> f64 {
+        let (ca, cb) = (pts[a], pts[b]);
+        let nn = (b - a + 1) as f64;
+        let t1 = s1[b + 1] - s1[a];
+        let t2 = s2[b + 1] - s2[a];
+        let sq = t2.trace() - 2.0 * ca.dot(&t1) + nn * ca.norm_squared();
+        let d = cb - ca;
+        let l = d.norm();
+        if l < 1e-9 {
+            return sq;
+        }
+        let u = d / l;
+        let along = (u.transpose() * t2 * u)[0] - 2.0 * u.dot(&ca) * u.dot(&t1) + nn * u.dot(&ca).powi(2);
+        (sq - along).max(0.0)
+    };
+    let inf = f64::INFINITY;
+    let mut best = vec![vec![inf; m]; max_segs + 1];
+    let mut from = vec![vec![0usize; m]; max_segs + 1];
+    for (b, slot) in best[1].iter_mut().enumerate().skip(1) {
+        *slot = cost(0, b);
+    }
+    for k in 2..=max_segs {
+        let (done, rest) = best.split_at_mut(k);
+        let prev = &done[k - 1];
+        let cells = rest[0].iter_mut().zip(from[k].iter_mut()).enumerate().skip(k);
+        for (b, (slot, back)) in cells {
+            for (a, pa) in prev.iter().enumerate().take(b).skip(k - 1) {
+                let v = pa + cost(a, b);
+                if v < *slot {
+                    *slot = v;
+                    *back = a;
+                }
+            }
+        }
+    }
+    (0..=max_segs)
+        .map(|k| {
+            if k == 0 || best[k][m - 1] == inf {
+                return None;
+            }
+            let mut idx = vec![m - 1];
+            let mut b = m - 1;
+            for kk in (1..=k).rev() {
+                b = if kk == 1 { 0 } else { from[kk][b] };
+                idx.push(b);
+            }
+            idx.reverse();
+            Some(idx)
+        })
+        .collect()
+}
+
+impl Estimator for CapsuleEstimator {
+    fn name(&self) -> &str {
+        "capsule"
+    }
+
+    fn observe(&mut self, frame: &ArmFrame<'_>) {
+        let Some(support) = frame.support else { return };
+        let prm = self.cfg.clone();
+        let stride = frame.points.len().div_ceil(prm.max_points).max(1);
+        let raw: Vec<P> = frame
+            .points
+            .iter()
+            .step_by(stride)
+            .filter(|p| p.iter().all(|v| v.is_finite()))
+            .copied()
+            .collect();
+        if raw.len() < 32 {
+            return;
+        }
+        let up = V::from(support.normal);
+        let height = |p: &P| up.dot(&V::new(p[0] as f64, p[1] as f64, p[2] as f64)) + support.offset;
+        let Some((arc, contacts)) = geodesic_from_base(&self.walk, &raw, &height, self.contacts.base()) else {
+            return;
+        };
+        self.contacts.note(&contacts);
+        let base = self.contacts.base();
+        let pts: Vec<(V, f64)> = raw
+            .iter()
+            .map(|p| {
+                let v = V::new(p[0] as f64, p[1] as f64, p[2] as f64);
+                (v, sigma_at(v.norm(), prm.sigma_floor_m) * prm.noise_scale)
+            })
+            .collect();
+        // Centre curve along the walk, for the fresh start.
+        let arc_max = arc.iter().copied().filter(|a| a.is_finite()).fold(0.0, f64::max);
+        let nb = (arc_max / prm.bin_m) as usize + 1;
+        let mut sums = vec![(V::zeros(), 0usize); nb];
+        for ((v, _), &a) in pts.iter().zip(&arc) {
+            if a.is_finite() {
+                let b = ((a / prm.bin_m) as usize).min(nb - 1);
+                sums[b].0 += v;
+                sums[b].1 += 1;
+            }
+        }
+        let mut curve: Vec<V> = Vec::new();
+        if let Some(b) = base {
+            curve.push(b);
+        }
+        curve.extend(sums.iter().filter(|s| s.1 >= 3).map(|s| s.0 / s.1 as f64));
+        if curve.len() < 3 {
+            return;
+        }
+        // Only the points the walk reached: the rest are specks the chain need not explain.
+        let reached: Vec<(V, f64)> = pts
+            .iter()
+            .zip(&arc)
+            .filter(|(_, a)| a.is_finite())
+            .map(|(p, _)| *p)
+            .collect();
+        let max_segs = self.max_links as usize;
+        let starts = polyline_dp(&curve, max_segs.min(curve.len() - 1));
+        let mut fits: Vec<Option<Fit>> = Vec::with_capacity(self.tracks.len());
+        for (i, track) in self.tracks.iter().enumerate() {
+            let n = self.min_links as usize + i;
+            let mut starts_n: Vec<Fit> = Vec::new();
+            if let Some(Some(idx)) = starts.get(n) {
+                let verts: Vec<V> = idx.iter().map(|&j| curve[j]).collect();
+                starts_n.push(refine(&reached, verts, vec![RADIUS_PRIOR_M; n], base, &prm));
+            }
+            if let Some(last) = &track.last {
+                starts_n.push(refine(&reached, last.verts.clone(), last.radii.clone(), base, &prm));
+            }
+            // None: too few centre-curve points for this many links.
+            fits.push(starts_n.into_iter().min_by(|a, b| a.cost.total_cmp(&b.cost)));
+        }
+        // A frame the fewest links cannot be fitted to says nothing.
+        let Some(mut below) = fits.first().and_then(|f| f.as_ref()).map(|f| f.cost) else {
+            return;
+        };
+        self.frames += 1;
+        for (track, fit) in self.tracks.iter_mut().zip(fits) {
+            // A count with too few centre-curve points for its joints fits as well as the
+            // largest count that does: joints it cannot place are no evidence against it.
+            let Some(best) = fit else {
+                track.cost_sum += below;
+                continue;
+            };
+            below = best.cost;
+            track.cost_sum += best.cost;
+            if track.lengths.len() == LENGTH_HISTORY {
+                track.lengths.pop_front();
+            }
+            track
+                .lengths
+                .push_back(best.verts.windows(2).map(|w| (w[1] - w[0]).norm()).collect());
+            note_joints(&mut track.joints, &best.verts, frame.index as u32);
+            track.last = Some(best);
+        }
+    }
+
+    fn estimate(&self) -> Estimate {
+        let k = self.tracks.len();
+        let prm = &self.cfg;
+        // No frame: no evidence. Else minus each count's summed cost, less its joints' price,
+        // tempered and mixed with the share of sequences in which the fit fails wholesale.
+        let log_likelihood = if self.frames == 0 {
+            vec![0.0; k]
+        } else {
+            let evidence: Vec<f64> = (0..k)
+                .map(|i| {
+                    let joints = (self.min_links as usize + i - 1) as f64;
+                    (-self.tracks[i].cost_sum - prm.joint_penalty * joints * self.frames as f64) / prm.temperature
+                })
+                .collect();
+            with_failure_share(&evidence, prm.failure_share)
+        };
+        if tracing::enabled!(tracing::Level::DEBUG) {
+            let costs: Vec<String> = self.tracks.iter().map(|t| format!("{:.0}", t.cost_sum)).collect();
+            tracing::debug!("capsule {} costs {}", self.frames, costs.join(" "));
+        }
+        let hypotheses = (0..k)
+            .map(|i| {
+                let n = self.min_links + i as u32;
+                let t = &self.tracks[i];
+                let links = (0..n as usize)
+                    .map(|j| {
+                        let mut ls: Vec<f64> = t.lengths.iter().filter_map(|l| l.get(j).copied()).collect();
+                        ls.sort_by(f64::total_cmp);
+                        let m = median(&ls).unwrap_or(0.0);
+                        // The median's sigma from the frames' spread (MAD as a normal sigma;
+                        // a median is about 1.25 times as uncertain as a mean).
+                        let spread = median_deviation_sorted(&ls, m).unwrap_or(0.0) * 1.4826;
+                        LinkEstimate {
+                            length_m: m,
+                            sigma_m: (1.25 * spread / (ls.len().max(1) as f64).sqrt()).max(MIN_LENGTH_SIGMA_M),
+                        }
+                    })
+                    .collect();
+                let joints = t
+                    .joints
+                    .iter()
+                    .enumerate()
+                    .map(|(j, r)| JointEstimate {
+                        joint: j as u32,
+                        frame: r.frame,
+                        position: r.position.into(),
+                        axis: r.axis.into(),
+                        range_rad: r.range,
+                        frames: r.frames,
+                    })
+                    .collect();
+                Hypothesis {
+                    link_count: n,
+                    links,
+                    joints,
+                }
+            })
+            .collect();
+        Estimate {
+            min_links: self.min_links,
+            log_likelihood,
+            hypotheses,
+            frames: self.frames,
+        }
+    }
+
+    fn reset(&mut self) {
+        *self = Self::new(
+            self.cfg.clone(),
+            self.walk.clone(),
+            [self.min_links as usize, self.max_links as usize],
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Config;
+    use crate::estimation::Plane;
+    use crate::estimation::fixtures::tube;
+
+    /// The arm's corners in frame `f`: links of `lengths` from the base at (0, 0, 0) up the
+    /// z axis, each joint bending about y by `bends` (radians), the last swinging with `f`.
+    fn corners(lengths: &[f64], bends: &[f64], f: usize) -> Vec<V> {
+        let mut pts = vec![V::new(0.0, 0.0, 0.0)];
+        let mut angle: f64 = 0.0;
+        for (i, l) in lengths.iter().enumerate() {
+            if i > 0 {
+                angle += bends[i - 1] + if i == lengths.len() - 1 { 0.05 * f as f64 } else { 0.0 };
+            }
+            let last = pts[pts.len() - 1];
+            pts.push(last + V::new(angle.sin(), 0.0, angle.cos()) * *l);
+        }
+        pts
+    }
+
+    fn estimator() -> CapsuleEstimator {
+        let cfg = Config::default();
+        CapsuleEstimator::new(cfg.capsule, cfg.geometric, [2, 6])
+    }
+
+    fn observe(est: &mut CapsuleEstimator, index: usize, pts: &[P]) {
+        est.observe(&ArmFrame {
+            index,
+            time_s: index as f64 / 30.0,
+            points: pts,
+            skeleton: &[],
+            support: Some(Plane {
+                normal: [0.0, 0.0, 1.0],
+                offset: 0.0,
+            }),
+        });
+    }
+
+    fn map_count(e: &Estimate) -> u32 {
+        let best = (0..e.log_likelihood.len())
+            .max_by(|&a, &b| e.log_likelihood[a].total_cmp(&e.log_likelihood[b]))
+            .unwrap_or(0);
+        e.min_links + best as u32
+    }
+
+    #[test]
+    fn no_frames_give_no_evidence() {
+        let e = estimator().estimate();
+        assert_eq!(e.frames, 0);
+        assert!(e.log_likelihood.iter().all(|&l| l == 0.0), "{:?}", e.log_likelihood);
+    }
+
+    #[test]
+    fn the_centre_curve_polyline_breaks_at_its_corner() {
+        // An L: 11 points up, then 8 across; two segments must break at the corner (index 10).
+        let mut pts: Vec<V> = (0..=10).map(|i| V::new(0.0, 0.0, 0.02 * i as f64)).collect();
+        pts.extend((1..=8).map(|i| V::new(0.02 * i as f64, 0.0, 0.2)));
+        let best = polyline_dp(&pts, 3);
+        assert_eq!(best[1].as_deref(), Some(&[0, 18][..]));
+        assert_eq!(best[2].as_deref(), Some(&[0, 10, 18][..]));
+    }
+
+    #[test]
+    fn recovers_the_count_and_lengths_of_noise_free_chains() {
+        for (lengths, bends) in [
+            (vec![0.4, 0.35], vec![0.9]),
+            (vec![0.4, 0.3, 0.25], vec![0.8, -0.9]),
+            (vec![0.3, 0.25, 0.3, 0.2], vec![0.7, 0.6, -0.8]),
+        ] {
+            let mut est = estimator();
+            for f in 0..6 {
+                observe(&mut est, f, &tube(&corners(&lengths, &bends, f), 0.03));
+            }
+            let e = est.estimate();
+            let n = map_count(&e);
+            assert_eq!(n as usize, lengths.len(), "lengths {lengths:?}: {:?}", e.log_likelihood);
+            let h = &e.hypotheses[(n - e.min_links) as usize];
+            for (l, t) in h.links.iter().zip(&lengths) {
+                assert!((l.length_m - t).abs() < 0.02, "{:?} against {lengths:?}", h.links);
+            }
+            // Every joint located in the last frame, at the true corner, its axis across the
+            // bend plane (y).
+            let truth = corners(&lengths, &bends, 5);
+            assert_eq!(h.joints.len(), lengths.len() - 1);
+            for j in &h.joints {
+                let at = V::from(j.position);
+                assert_eq!(j.frame, 5);
+                assert!(
+                    (at - truth[j.joint as usize + 1]).norm() < 0.015,
+                    "{j:?} against {truth:?}"
+                );
+                assert!(V::from(j.axis).y.abs() > 0.99, "{j:?}");
+            }
+        }
+    }
+}
