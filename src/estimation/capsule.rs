@@ -24,6 +24,8 @@ const RADIUS_PRIOR_M: f64 = 0.03;
 const RADIUS_SIGMA_M: f64 = 0.03;
 /// Fits whose link lengths are kept (10 s at 30 Hz): a long watch's memory stays bounded.
 const LENGTH_HISTORY: usize = 300;
+/// Most centre-curve bins (40 m of arc at the default 2 cm).
+const MAX_CURVE_BINS: usize = 2000;
 /// Least sigma reported for a link length, metres.
 const MIN_LENGTH_SIGMA_M: f64 = 0.001;
 
@@ -167,7 +169,20 @@ fn refine(pts: &[(V, f64)], mut verts: Vec<V>, mut radii: Vec<f64>, base: Option
     let n = radii.len();
     let dim = 3 * (n + 1) + n;
     let c = prm.huber_sigmas;
+    // The step is judged on the whole objective, the priors with the data; the evidence
+    // reads the data's part alone.
+    let prior = |verts: &[V], radii: &[f64]| {
+        let wb = 1.0 / (BASE_SIGMA_M * BASE_SIGMA_M);
+        let wr = 1.0 / (RADIUS_SIGMA_M * RADIUS_SIGMA_M);
+        let on_base = base.map_or(0.0, |b| 0.5 * wb * (verts[0] - b).norm_squared());
+        on_base
+            + radii
+                .iter()
+                .map(|r| 0.5 * wr * (r - RADIUS_PRIOR_M).powi(2))
+                .sum::<f64>()
+    };
     let mut cost = chain_cost(pts, &verts, &radii, c);
+    let mut objective = cost + prior(&verts, &radii);
     let mut mu = 1e-3;
     for _ in 0..prm.iterations {
         let mut h = DMatrix::<f64>::zeros(dim, dim);
@@ -236,10 +251,12 @@ fn refine(pts: &[(V, f64)], mut verts: Vec<V>, mut radii: Vec<f64>, base: Option
                 .map(|k| (radii[k] + delta[3 * (n + 1) + k]).clamp(0.003, 0.2))
                 .collect();
             let nc = chain_cost(pts, &nv, &nr, c);
-            if nc < cost {
+            let no = nc + prior(&nv, &nr);
+            if no < objective {
                 verts = nv;
                 radii = nr;
                 cost = nc;
+                objective = no;
                 mu = (mu * 0.3).max(1e-7);
                 improved = true;
                 break;
@@ -379,7 +396,8 @@ impl Estimator for CapsuleEstimator {
             .collect();
         // Centre curve along the walk, for the fresh start.
         let arc_max = arc.iter().copied().filter(|a| a.is_finite()).fold(0.0, f64::max);
-        let nb = (arc_max / prm.bin_m) as usize + 1;
+        // A stray far point must not size the curve: bins past MAX_CURVE_BINS share the last.
+        let nb = ((arc_max / prm.bin_m) as usize).saturating_add(1).min(MAX_CURVE_BINS);
         let mut sums = vec![(V::zeros(), 0usize); nb];
         for ((v, _), &a) in pts.iter().zip(&arc) {
             if a.is_finite() {
@@ -396,7 +414,8 @@ impl Estimator for CapsuleEstimator {
         if curve.len() < 3 {
             return;
         }
-        // Only the points the walk reached: the rest are specks the chain need not explain.
+        // The walk joins stray pieces to the arm too; only points it left unreached (none, as
+        // a rule) are left out of the fit.
         let reached: Vec<(V, f64)> = pts
             .iter()
             .zip(&arc)
@@ -426,7 +445,7 @@ impl Estimator for CapsuleEstimator {
         self.frames += 1;
         for (track, fit) in self.tracks.iter_mut().zip(fits) {
             // A count with too few centre-curve points for its joints fits as well as the
-            // largest count that does: joints it cannot place are no evidence against it.
+            // largest count that does, and pays for its joints: it scores below that count.
             let Some(best) = fit else {
                 track.cost_sum += below;
                 continue;
@@ -581,6 +600,79 @@ mod tests {
         let best = polyline_dp(&pts, 3);
         assert_eq!(best[1].as_deref(), Some(&[0, 18][..]));
         assert_eq!(best[2].as_deref(), Some(&[0, 10, 18][..]));
+        // A third segment buys nothing on exact lines: any split of either leg costs 0.
+        let three = best[3].clone().unwrap_or_default();
+        assert_eq!((three.len(), three[0], three[3]), (4, 0, 18), "{three:?}");
+        assert!(three.contains(&10), "{three:?}");
+    }
+
+    /// Points on a tube of radius `r` around `corners`, with their sigma.
+    fn weighted(corners: &[V], r: f64) -> Vec<(V, f64)> {
+        tube(corners, r)
+            .iter()
+            .map(|p| (V::new(p[0] as f64, p[1] as f64, p[2] as f64), 0.002))
+            .collect()
+    }
+
+    #[test]
+    fn levenberg_marquardt_finds_the_chain_from_a_perturbed_start() {
+        let truth = [V::new(0.0, 0.0, 0.0), V::new(0.0, 0.0, 0.4), V::new(0.3, 0.0, 0.6)];
+        let pts = weighted(&truth, 0.02);
+        let cfg = CapsuleConfig {
+            iterations: 30,
+            ..CapsuleConfig::default()
+        };
+        let start = vec![
+            V::new(0.01, 0.01, 0.0),
+            V::new(0.03, -0.02, 0.36),
+            V::new(0.27, 0.02, 0.63),
+        ];
+        let before = chain_cost(&pts, &start, &[0.03, 0.03], cfg.huber_sigmas);
+        let fit = refine(&pts, start, vec![0.03, 0.03], Some(truth[0]), &cfg);
+        assert!(fit.cost < 0.01 * before, "{} against {before}", fit.cost);
+        for (v, t) in fit.verts.iter().zip(&truth) {
+            assert!((v - t).norm() < 0.005, "{:?} against {truth:?}", fit.verts);
+        }
+        for r in &fit.radii {
+            assert!((r - 0.02).abs() < 0.002, "{:?}", fit.radii);
+        }
+    }
+
+    #[test]
+    fn a_tip_past_the_last_points_is_pulled_back_to_them() {
+        let truth = [V::new(0.0, 0.0, 0.0), V::new(0.0, 0.0, 0.4), V::new(0.3, 0.0, 0.4)];
+        let pts = weighted(&truth, 0.03);
+        let cfg = CapsuleConfig::default();
+        // The last link twice as long as the points reach: no point pulls it back.
+        let start = vec![truth[0], truth[1], V::new(0.6, 0.0, 0.4)];
+        let fit = refine(&pts, start, vec![0.03, 0.03], Some(truth[0]), &cfg);
+        assert!((fit.verts[2] - truth[2]).norm() < 0.01, "{:?}", fit.verts);
+    }
+
+    #[test]
+    fn the_jacobian_matches_finite_differences() {
+        // d(distance to the segment − r)/d(end points, r), as `refine` accumulates it.
+        let (a, b, r) = (V::new(0.0, 0.0, 0.0), V::new(0.0, 0.0, 0.4), 0.03);
+        for p in [
+            V::new(0.05, 0.01, 0.1),
+            V::new(-0.04, 0.02, 0.35),
+            V::new(0.02, 0.0, 0.5),
+        ] {
+            let sdf = |a: &V, b: &V, r: f64| seg_closest(&p, a, b).2 - r;
+            let (t, c, d) = seg_closest(&p, &a, &b);
+            let u = (p - c) / d;
+            let h = 1e-7;
+            for axis in 0..3 {
+                let mut e = V::zeros();
+                e[axis] = h;
+                let da = (sdf(&(a + e), &b, r) - sdf(&(a - e), &b, r)) / (2.0 * h);
+                let db = (sdf(&a, &(b + e), r) - sdf(&a, &(b - e), r)) / (2.0 * h);
+                assert!((da + (1.0 - t) * u[axis]).abs() < 1e-6, "{p:?} a[{axis}]: {da}");
+                assert!((db + t * u[axis]).abs() < 1e-6, "{p:?} b[{axis}]: {db}");
+            }
+            let dr = (sdf(&a, &b, r + h) - sdf(&a, &b, r - h)) / (2.0 * h);
+            assert!((dr + 1.0).abs() < 1e-6);
+        }
     }
 
     #[test]
