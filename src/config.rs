@@ -488,6 +488,13 @@ impl Config {
         }
     }
 
+    /// Takes `from`'s estimator settings (every section a corpus manifest leaves out), so
+    /// that two configurations compare on what shapes a corpus alone.
+    pub fn adopt_estimation(&mut self, from: &Config) {
+        self.geometric = from.geometric.clone();
+        self.capsule = from.capsule.clone();
+    }
+
     /// Checks every range and count; the error names the offending key.
     pub fn validate(&self) -> Result<()> {
         let c = &self.chain;

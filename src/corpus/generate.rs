@@ -206,8 +206,7 @@ fn prepare(dir: &Path, manifest: &Manifest) -> Result<()> {
     if path.exists() {
         let mut existing = Manifest::read(dir)?;
         // Estimation settings are not recorded; they cannot make a corpus differ.
-        existing.config.geometric = manifest.config.geometric.clone();
-        existing.config.capsule = manifest.config.capsule.clone();
+        existing.config.adopt_estimation(&manifest.config);
         if &existing != manifest {
             let mut diffs = Vec::new();
             if existing.seed != manifest.seed {

@@ -13,7 +13,7 @@ use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 use crate::config::{CapsuleConfig, GeometricConfig};
 use crate::estimation::geometric::{Contacts, geodesic_from_base, with_failure_share};
 use crate::estimation::{ArmFrame, Estimate, Estimator, Hypothesis, JointEstimate, LinkEstimate, P};
-use crate::stats::{median, median_deviation_sorted};
+use crate::stats::{median_deviation_sorted, quantile_sorted};
 
 type V = Vector3<f64>;
 
@@ -22,6 +22,9 @@ const BASE_SIGMA_M: f64 = 0.01;
 /// Loose prior on a link's radius: mean and sigma, metres.
 const RADIUS_PRIOR_M: f64 = 0.03;
 const RADIUS_SIGMA_M: f64 = 0.03;
+/// The priors' weights (inverse variances) in the objective.
+const BASE_WEIGHT: f64 = 1.0 / (BASE_SIGMA_M * BASE_SIGMA_M);
+const RADIUS_WEIGHT: f64 = 1.0 / (RADIUS_SIGMA_M * RADIUS_SIGMA_M);
 /// Fits whose link lengths are kept (10 s at 30 Hz): a long watch's memory stays bounded.
 const LENGTH_HISTORY: usize = 300;
 /// Most centre-curve bins (40 m of arc at the default 2 cm).
@@ -150,18 +153,27 @@ fn huber(x: f64, c: f64) -> (f64, f64) {
     }
 }
 
+/// The capsule whose surface lies nearest `p`: its index, the closest point's parameter on
+/// its axis, the unit direction from there to `p` (zero on the axis) and the signed
+/// distance from the surface. The first of equals wins.
+#[inline]
+fn nearest_surface(p: &V, verts: &[V], radii: &[f64]) -> (usize, f64, V, f64) {
+    let mut best = (0, 0.0, V::zeros(), f64::INFINITY);
+    for (k, r) in radii.iter().enumerate() {
+        let (t, c, d) = seg_closest(p, &verts[k], &verts[k + 1]);
+        if d - r < best.3 {
+            let u = if d > 1e-12 { (p - c) / d } else { V::zeros() };
+            best = (k, t, u, d - r);
+        }
+    }
+    best
+}
+
 /// Data cost of a chain: the Huber sum of each point's signed distance from the union.
 fn chain_cost(pts: &[(V, f64)], verts: &[V], radii: &[f64], c: f64) -> f64 {
-    let mut cost = 0.0;
-    for (p, s) in pts {
-        let mut best = f64::INFINITY;
-        for (k, r) in radii.iter().enumerate() {
-            let (_, _, d) = seg_closest(p, &verts[k], &verts[k + 1]);
-            best = best.min(d - r);
-        }
-        cost += huber(best / s, c).0;
-    }
-    cost
+    pts.iter()
+        .map(|(p, s)| huber(nearest_surface(p, verts, radii).3 / s, c).0)
+        .sum()
 }
 
 /// Levenberg–Marquardt on the vertices and radii, the base held near `base`.
@@ -172,13 +184,11 @@ fn refine(pts: &[(V, f64)], mut verts: Vec<V>, mut radii: Vec<f64>, base: Option
     // The step is judged on the whole objective, the priors with the data; the evidence
     // reads the data's part alone.
     let prior = |verts: &[V], radii: &[f64]| {
-        let wb = 1.0 / (BASE_SIGMA_M * BASE_SIGMA_M);
-        let wr = 1.0 / (RADIUS_SIGMA_M * RADIUS_SIGMA_M);
-        let on_base = base.map_or(0.0, |b| 0.5 * wb * (verts[0] - b).norm_squared());
+        let on_base = base.map_or(0.0, |b| 0.5 * BASE_WEIGHT * (verts[0] - b).norm_squared());
         on_base
             + radii
                 .iter()
-                .map(|r| 0.5 * wr * (r - RADIUS_PRIOR_M).powi(2))
+                .map(|r| 0.5 * RADIUS_WEIGHT * (r - RADIUS_PRIOR_M).powi(2))
                 .sum::<f64>()
     };
     let mut cost = chain_cost(pts, &verts, &radii, c);
@@ -188,17 +198,8 @@ fn refine(pts: &[(V, f64)], mut verts: Vec<V>, mut radii: Vec<f64>, base: Option
         let mut h = DMatrix::<f64>::zeros(dim, dim);
         let mut g = DVector::<f64>::zeros(dim);
         for (p, s) in pts {
-            let (mut best, mut bk, mut bt, mut bu) = (f64::INFINITY, 0, 0.0, V::zeros());
-            for (k, rk) in radii.iter().enumerate() {
-                let (t, cp, d) = seg_closest(p, &verts[k], &verts[k + 1]);
-                if d - rk < best {
-                    best = d - rk;
-                    bk = k;
-                    bt = t;
-                    bu = if d > 1e-12 { (p - cp) / d } else { V::zeros() };
-                }
-            }
-            let r = best / s;
+            let (bk, bt, bu, sdf) = nearest_surface(p, &verts, &radii);
+            let r = sdf / s;
             let (_, w) = huber(r, c);
             // d(residual)/d(params), scaled by 1/s.
             let (a0, a1) = (3 * bk, 3 * (bk + 1));
@@ -221,17 +222,15 @@ fn refine(pts: &[(V, f64)], mut verts: Vec<V>, mut radii: Vec<f64>, base: Option
             }
         }
         if let Some(b) = base {
-            let wb = 1.0 / (BASE_SIGMA_M * BASE_SIGMA_M);
             for (a, off) in (verts[0] - b).iter().enumerate() {
-                g[a] += wb * off;
-                h[(a, a)] += wb;
+                g[a] += BASE_WEIGHT * off;
+                h[(a, a)] += BASE_WEIGHT;
             }
         }
         for (k, rk) in radii.iter().enumerate() {
             let i = 3 * (n + 1) + k;
-            let wr = 1.0 / (RADIUS_SIGMA_M * RADIUS_SIGMA_M);
-            g[i] += wr * (rk - RADIUS_PRIOR_M);
-            h[(i, i)] += wr;
+            g[i] += RADIUS_WEIGHT * (rk - RADIUS_PRIOR_M);
+            h[(i, i)] += RADIUS_WEIGHT;
         }
         let mut improved = false;
         for _ in 0..6 {
@@ -276,7 +275,7 @@ fn refine(pts: &[(V, f64)], mut verts: Vec<V>, mut radii: Vec<f64>, base: Option
         let u = axis / len;
         let reach = pts
             .iter()
-            .filter(|(p, _)| nearest_capsule(p, &verts, &radii) == n - 1)
+            .filter(|(p, _)| nearest_surface(p, &verts, &radii).0 == n - 1)
             .map(|(p, _)| (p - a).dot(&u))
             .fold(f64::NEG_INFINITY, f64::max);
         if reach.is_finite() && reach > 0.0 && reach < len {
@@ -285,18 +284,6 @@ fn refine(pts: &[(V, f64)], mut verts: Vec<V>, mut radii: Vec<f64>, base: Option
         }
     }
     Fit { verts, radii, cost }
-}
-
-/// Which capsule's surface lies nearest `p`.
-fn nearest_capsule(p: &V, verts: &[V], radii: &[f64]) -> usize {
-    let mut best = (f64::INFINITY, 0);
-    for (k, r) in radii.iter().enumerate() {
-        let (_, _, d) = seg_closest(p, &verts[k], &verts[k + 1]);
-        if d - r < best.0 {
-            best = (d - r, k);
-        }
-    }
-    best.1
 }
 
 /// Optimal polylines with 1..=max_segs segments through `pts` (in order), vertices on
@@ -368,7 +355,7 @@ impl Estimator for CapsuleEstimator {
 
     fn observe(&mut self, frame: &ArmFrame<'_>) {
         let Some(support) = frame.support else { return };
-        let prm = self.cfg.clone();
+        let prm = &self.cfg;
         let stride = frame.points.len().div_ceil(prm.max_points).max(1);
         let raw: Vec<P> = frame
             .points
@@ -430,10 +417,10 @@ impl Estimator for CapsuleEstimator {
             let mut starts_n: Vec<Fit> = Vec::new();
             if let Some(Some(idx)) = starts.get(n) {
                 let verts: Vec<V> = idx.iter().map(|&j| curve[j]).collect();
-                starts_n.push(refine(&reached, verts, vec![RADIUS_PRIOR_M; n], base, &prm));
+                starts_n.push(refine(&reached, verts, vec![RADIUS_PRIOR_M; n], base, prm));
             }
             if let Some(last) = &track.last {
-                starts_n.push(refine(&reached, last.verts.clone(), last.radii.clone(), base, &prm));
+                starts_n.push(refine(&reached, last.verts.clone(), last.radii.clone(), base, prm));
             }
             // None: too few centre-curve points for this many links.
             fits.push(starts_n.into_iter().min_by(|a, b| a.cost.total_cmp(&b.cost)));
@@ -491,7 +478,7 @@ impl Estimator for CapsuleEstimator {
                     .map(|j| {
                         let mut ls: Vec<f64> = t.lengths.iter().filter_map(|l| l.get(j).copied()).collect();
                         ls.sort_by(f64::total_cmp);
-                        let m = median(&ls).unwrap_or(0.0);
+                        let m = quantile_sorted(&ls, 0.5).unwrap_or(0.0);
                         // The median's sigma from the frames' spread (MAD as a normal sigma;
                         // a median is about 1.25 times as uncertain as a mean).
                         let spread = median_deviation_sorted(&ls, m).unwrap_or(0.0) * 1.4826;

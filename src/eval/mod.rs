@@ -744,8 +744,7 @@ pub fn evaluate(
     }
     let mut manifest = Manifest::read(&opts.corpus)?;
     // Estimation settings are not recorded in a manifest and may differ freely.
-    manifest.config.geometric = cfg.geometric.clone();
-    manifest.config.capsule = cfg.capsule.clone();
+    manifest.config.adopt_estimation(cfg);
     if manifest.config != *cfg {
         tracing::warn!(
             corpus = %opts.corpus.display(),
