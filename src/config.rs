@@ -57,10 +57,15 @@ pub struct CapsuleConfig {
     pub noise_scale: f64,
     /// Least noise sigma, metres.
     pub sigma_floor_m: f64,
+    /// Lateral jitter as an angle, radians (pixels over the focal length): it shows along
+    /// the surface normal where the ray grazes a link.
+    pub lateral_sigma_rad: f64,
     /// Levenberg–Marquardt iterations per start.
     pub iterations: usize,
     /// What each joint costs per frame it is fitted in, nats.
     pub joint_penalty: f64,
+    /// The most one frame counts against a count below that frame's best, nats.
+    pub frame_floor_nats: f64,
     /// The evidence is divided by this before the failure share is mixed in.
     pub temperature: f64,
     /// Share of sequences in which the fit fails wholesale and says nothing.
@@ -814,7 +819,9 @@ impl Config {
             ("huber_sigmas", c.huber_sigmas),
             ("noise_scale", c.noise_scale),
             ("sigma_floor_m", c.sigma_floor_m),
+            ("lateral_sigma_rad", c.lateral_sigma_rad),
             ("joint_penalty", c.joint_penalty),
+            ("frame_floor_nats", c.frame_floor_nats),
             ("temperature", c.temperature),
         ] {
             check(v.is_finite() && v > 0.0, || format!("capsule.{k} = {v}: must be > 0"))?;
@@ -868,7 +875,17 @@ mod tests {
             ("spill_dip = 0.2", "spill_dip = -0.2", "geometric.spill_dip"),
             ("bin_m = 0.01", "bin_m = 1e-9", "geometric.bin_m"),
             ("smooth_m = 0.02", "smooth_m = 1e30", "geometric.smooth_m"),
-            ("joint_penalty = 40.0", "joint_penalty = 0.0", "capsule.joint_penalty"),
+            ("joint_penalty = 9.0", "joint_penalty = 0.0", "capsule.joint_penalty"),
+            (
+                "frame_floor_nats = 40.0",
+                "frame_floor_nats = -1.0",
+                "capsule.frame_floor_nats",
+            ),
+            (
+                "lateral_sigma_rad = 0.0022",
+                "lateral_sigma_rad = inf",
+                "capsule.lateral_sigma_rad",
+            ),
             ("huber_sigmas = 2.0", "huber_sigmas = nan", "capsule.huber_sigmas"),
             ("max_points = 400", "max_points = 4", "capsule: max_points"),
         ] {

@@ -40,12 +40,13 @@ struct Fit {
     cost: f64,
 }
 
-/// One count's record: its last fit (the next frame's start), the summed cost, the link
-/// lengths of the last `LENGTH_HISTORY` fits and its joints.
+/// One count's record: its last fit (the next frame's start), the summed cost, the summed
+/// per-frame evidence, the link lengths of the last `LENGTH_HISTORY` fits and its joints.
 #[derive(Debug, Clone, Default)]
 struct Track {
     last: Option<Fit>,
     cost_sum: f64,
+    evidence: f64,
     lengths: VecDeque<Vec<f64>>,
     joints: Vec<JointRecord>,
 }
@@ -93,10 +94,98 @@ impl CapsuleEstimator {
     }
 }
 
-/// Axial depth noise of the Kinect v2 at range `z` (NOTES.md), metres.
-fn sigma_at(z: f64, floor: f64) -> f64 {
-    let mm = 1.5 - 0.5 * z + 0.3 * z * z;
-    (mm * 1e-3).max(floor)
+/// Largest incidence the noise model is read at: beyond it the grazing term explodes, and
+/// the camera returns nothing past about 82 degrees anyway.
+const MAX_INCIDENCE_RAD: f64 = 80.0 * std::f64::consts::PI / 180.0;
+/// Its cosine (cos 80°).
+const MAX_INCIDENCE_COS: f64 = 0.173_648_177_666_930_4;
+
+/// One point and its sensor noise (NOTES.md's Kinect v2 model): the axial sigma grows where
+/// the ray grazes the surface, and the lateral jitter shows along the surface's normal
+/// there, so a point on a link's silhouette is several times less sure than one facing
+/// the camera.
+#[derive(Debug, Clone, Copy)]
+struct Sample {
+    at: V,
+    /// Axial sigma head-on, the grazing term's factor, the lateral sigma and the least
+    /// sigma, metres.
+    axial: f64,
+    grazing: f64,
+    lateral: f64,
+    floor: f64,
+}
+
+impl Sample {
+    /// The point's noise model at range `|at|` (Fankhauser et al.'s formula, millimetres in,
+    /// metres out), all scaled by `scale`.
+    fn new(at: V, lateral_rad: f64, floor: f64, scale: f64) -> Self {
+        let z = at.norm();
+        Self {
+            at,
+            axial: scale * (1.5 - 0.5 * z + 0.3 * z * z) * 1e-3,
+            grazing: scale * 0.1 * z * z.sqrt() * 1e-3,
+            lateral: scale * lateral_rad * z,
+            floor: scale * floor,
+        }
+    }
+
+    /// Sigma of the point's distance along the surface normal `normal` (unit; zero when the
+    /// point lies on a link's axis, read as head-on).
+    #[inline]
+    fn sigma(&self, normal: &V) -> f64 {
+        let z = self.at.norm();
+        let cos = if z > 1e-12 && normal.norm_squared() > 0.5 {
+            (normal.dot(&self.at) / z).abs().min(1.0)
+        } else {
+            1.0
+        };
+        let (theta, cos) = if cos < MAX_INCIDENCE_COS {
+            (MAX_INCIDENCE_RAD, MAX_INCIDENCE_COS)
+        } else {
+            (cos.acos(), cos)
+        };
+        let sin = (1.0 - cos * cos).max(0.0).sqrt();
+        let g = std::f64::consts::FRAC_PI_2 - theta;
+        let axial = self.axial + self.grazing * theta * theta / (g * g);
+        (axial * axial * cos * cos + self.lateral * self.lateral * sin * sin)
+            .sqrt()
+            .max(self.floor)
+    }
+}
+
+/// One frame's score for each count from its fits' `costs` (the first for `min_links`):
+/// minus the cost, less `penalty` per joint. More links can always take the shape of fewer
+/// (a straight joint anywhere), so a count whose fit came out worse than the next smaller
+/// count's failed to find that shape, and is scored as if it had.
+fn frame_scores(costs: &[f64], min_links: u32, penalty: f64) -> Vec<f64> {
+    let mut nested = f64::INFINITY;
+    costs
+        .iter()
+        .enumerate()
+        .map(|(i, &c)| {
+            nested = nested.min(c);
+            let joints = (min_links as usize + i).saturating_sub(1) as f64;
+            -nested - penalty * joints
+        })
+        .collect()
+}
+
+/// One frame's evidence for each count from its `scores` (minus the fit's cost, less the
+/// joints' price): a frame in which a count's fit failed (a start that led LM astray) would
+/// otherwise outvote a hundred good ones, so each frame is mixed with an outlier that
+/// scores every count alike, and can count at most `floor` nats against a count below the
+/// frame's best.
+fn frame_evidence(scores: &[f64], floor: f64) -> Vec<f64> {
+    let best = scores.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    scores
+        .iter()
+        .map(|&s| {
+            let d = s - best;
+            // log(e^d + e^-floor), the larger term taken out.
+            let (hi, lo) = if d > -floor { (d, -floor) } else { (-floor, d) };
+            best + hi + (lo - hi).exp().ln_1p()
+        })
+        .collect()
 }
 
 /// Folds one frame's chain into its joints' records (joint j between links j and j + 1).
@@ -169,15 +258,47 @@ fn nearest_surface(p: &V, verts: &[V], radii: &[f64]) -> (usize, f64, V, f64) {
     best
 }
 
-/// Data cost of a chain: the Huber sum of each point's signed distance from the union.
-fn chain_cost(pts: &[(V, f64)], verts: &[V], radii: &[f64], c: f64) -> f64 {
+/// Where a point meets a chain: the nearest capsule, the parameter along its axis, the unit
+/// direction out to the point, the signed distance and the point's sigma there.
+#[derive(Debug, Clone, Copy)]
+struct Contact {
+    link: usize,
+    t: f64,
+    normal: V,
+    sdf: f64,
+    sigma: f64,
+}
+
+/// Data cost of a chain: each point's Huber cost of its signed distance from the union in
+/// its own sigma there, plus the log of that sigma (a chain that turns its surfaces edge-on
+/// to the camera buys nothing by it). Each point's contact is left in `contacts`, which the
+/// next step's Jacobian reads instead of searching again.
+fn chain_cost_into(pts: &[Sample], verts: &[V], radii: &[f64], c: f64, contacts: &mut Vec<Contact>) -> f64 {
+    contacts.clear();
     pts.iter()
-        .map(|(p, s)| huber(nearest_surface(p, verts, radii).3 / s, c).0)
+        .map(|p| {
+            let (link, t, normal, sdf) = nearest_surface(&p.at, verts, radii);
+            let sigma = p.sigma(&normal);
+            contacts.push(Contact {
+                link,
+                t,
+                normal,
+                sdf,
+                sigma,
+            });
+            huber(sdf / sigma, c).0 + (sigma / p.floor).ln()
+        })
         .sum()
 }
 
+/// `chain_cost_into` without the contacts.
+#[cfg(test)]
+fn chain_cost(pts: &[Sample], verts: &[V], radii: &[f64], c: f64) -> f64 {
+    chain_cost_into(pts, verts, radii, c, &mut Vec::new())
+}
+
 /// Levenberg–Marquardt on the vertices and radii, the base held near `base`.
-fn refine(pts: &[(V, f64)], mut verts: Vec<V>, mut radii: Vec<f64>, base: Option<V>, prm: &CapsuleConfig) -> Fit {
+fn refine(pts: &[Sample], mut verts: Vec<V>, mut radii: Vec<f64>, base: Option<V>, prm: &CapsuleConfig) -> Fit {
     let n = radii.len();
     let dim = 3 * (n + 1) + n;
     let c = prm.huber_sigmas;
@@ -191,15 +312,17 @@ fn refine(pts: &[(V, f64)], mut verts: Vec<V>, mut radii: Vec<f64>, base: Option
                 .map(|r| 0.5 * RADIUS_WEIGHT * (r - RADIUS_PRIOR_M).powi(2))
                 .sum::<f64>()
     };
-    let mut cost = chain_cost(pts, &verts, &radii, c);
+    let (mut near, mut trial) = (Vec::with_capacity(pts.len()), Vec::with_capacity(pts.len()));
+    let mut cost = chain_cost_into(pts, &verts, &radii, c, &mut near);
     let mut objective = cost + prior(&verts, &radii);
     let mut mu = 1e-3;
     for _ in 0..prm.iterations {
         let mut h = DMatrix::<f64>::zeros(dim, dim);
         let mut g = DVector::<f64>::zeros(dim);
-        for (p, s) in pts {
-            let (bk, bt, bu, sdf) = nearest_surface(p, &verts, &radii);
-            let r = sdf / s;
+        for contact in &near {
+            // The sigma is held for the step (iteratively reweighted).
+            let (bk, bt, bu, s) = (contact.link, contact.t, contact.normal, contact.sigma);
+            let r = contact.sdf / s;
             let (_, w) = huber(r, c);
             // d(residual)/d(params), scaled by 1/s.
             let (a0, a1) = (3 * bk, 3 * (bk + 1));
@@ -249,12 +372,13 @@ fn refine(pts: &[(V, f64)], mut verts: Vec<V>, mut radii: Vec<f64>, base: Option
             let nr: Vec<f64> = (0..n)
                 .map(|k| (radii[k] + delta[3 * (n + 1) + k]).clamp(0.003, 0.2))
                 .collect();
-            let nc = chain_cost(pts, &nv, &nr, c);
+            let nc = chain_cost_into(pts, &nv, &nr, c, &mut trial);
             let no = nc + prior(&nv, &nr);
             if no < objective {
                 verts = nv;
                 radii = nr;
                 cost = nc;
+                std::mem::swap(&mut near, &mut trial);
                 objective = no;
                 mu = (mu * 0.3).max(1e-7);
                 improved = true;
@@ -273,14 +397,16 @@ fn refine(pts: &[(V, f64)], mut verts: Vec<V>, mut radii: Vec<f64>, base: Option
     let len = axis.norm();
     if len > 1e-9 {
         let u = axis / len;
+        // `near` holds the contacts of the chain as it stands.
         let reach = pts
             .iter()
-            .filter(|(p, _)| nearest_surface(p, &verts, &radii).0 == n - 1)
-            .map(|(p, _)| (p - a).dot(&u))
+            .zip(&near)
+            .filter(|(_, contact)| contact.link == n - 1)
+            .map(|(p, _)| (p.at - a).dot(&u))
             .fold(f64::NEG_INFINITY, f64::max);
         if reach.is_finite() && reach > 0.0 && reach < len {
             verts[n] = a + u * reach;
-            cost = chain_cost(pts, &verts, &radii, c);
+            cost = chain_cost_into(pts, &verts, &radii, c, &mut trial);
         }
     }
     Fit { verts, radii, cost }
@@ -374,11 +500,11 @@ impl Estimator for CapsuleEstimator {
         };
         self.contacts.note(&contacts);
         let base = self.contacts.base();
-        let pts: Vec<(V, f64)> = raw
+        let pts: Vec<Sample> = raw
             .iter()
             .map(|p| {
                 let v = V::new(p[0] as f64, p[1] as f64, p[2] as f64);
-                (v, sigma_at(v.norm(), prm.sigma_floor_m) * prm.noise_scale)
+                Sample::new(v, prm.lateral_sigma_rad, prm.sigma_floor_m, prm.noise_scale)
             })
             .collect();
         // Centre curve along the walk, for the fresh start.
@@ -386,10 +512,10 @@ impl Estimator for CapsuleEstimator {
         // A stray far point must not size the curve: bins past MAX_CURVE_BINS share the last.
         let nb = ((arc_max / prm.bin_m) as usize).saturating_add(1).min(MAX_CURVE_BINS);
         let mut sums = vec![(V::zeros(), 0usize); nb];
-        for ((v, _), &a) in pts.iter().zip(&arc) {
+        for (p, &a) in pts.iter().zip(&arc) {
             if a.is_finite() {
                 let b = ((a / prm.bin_m) as usize).min(nb - 1);
-                sums[b].0 += v;
+                sums[b].0 += p.at;
                 sums[b].1 += 1;
             }
         }
@@ -403,7 +529,7 @@ impl Estimator for CapsuleEstimator {
         }
         // The walk joins stray pieces to the arm too; only points it left unreached (none, as
         // a rule) are left out of the fit.
-        let reached: Vec<(V, f64)> = pts
+        let reached: Vec<Sample> = pts
             .iter()
             .zip(&arc)
             .filter(|(_, a)| a.is_finite())
@@ -430,15 +556,16 @@ impl Estimator for CapsuleEstimator {
             return;
         };
         self.frames += 1;
+        let mut costs = Vec::with_capacity(self.tracks.len());
         for (track, fit) in self.tracks.iter_mut().zip(fits) {
             // A count with too few centre-curve points for its joints fits as well as the
             // largest count that does, and pays for its joints: it scores below that count.
             let Some(best) = fit else {
-                track.cost_sum += below;
+                costs.push(below);
                 continue;
             };
             below = best.cost;
-            track.cost_sum += best.cost;
+            costs.push(best.cost);
             if track.lengths.len() == LENGTH_HISTORY {
                 track.lengths.pop_front();
             }
@@ -448,22 +575,28 @@ impl Estimator for CapsuleEstimator {
             note_joints(&mut track.joints, &best.verts, frame.index as u32);
             track.last = Some(best);
         }
+        let scores = frame_scores(&costs, self.min_links, prm.joint_penalty);
+        for (track, score) in self
+            .tracks
+            .iter_mut()
+            .zip(frame_evidence(&scores, prm.frame_floor_nats))
+        {
+            track.evidence += score;
+        }
+        for (track, cost) in self.tracks.iter_mut().zip(costs) {
+            track.cost_sum += cost;
+        }
     }
 
     fn estimate(&self) -> Estimate {
         let k = self.tracks.len();
         let prm = &self.cfg;
-        // No frame: no evidence. Else minus each count's summed cost, less its joints' price,
-        // tempered and mixed with the share of sequences in which the fit fails wholesale.
+        // No frame: no evidence. Else the frames' summed evidence, tempered and mixed with
+        // the share of sequences in which the fit fails wholesale.
         let log_likelihood = if self.frames == 0 {
             vec![0.0; k]
         } else {
-            let evidence: Vec<f64> = (0..k)
-                .map(|i| {
-                    let joints = (self.min_links as usize + i - 1) as f64;
-                    (-self.tracks[i].cost_sum - prm.joint_penalty * joints * self.frames as f64) / prm.temperature
-                })
-                .collect();
+            let evidence: Vec<f64> = self.tracks.iter().map(|t| t.evidence / prm.temperature).collect();
             with_failure_share(&evidence, prm.failure_share)
         };
         if tracing::enabled!(tracing::Level::DEBUG) {
@@ -593,11 +726,18 @@ mod tests {
         assert!(three.contains(&10), "{three:?}");
     }
 
-    /// Points on a tube of radius `r` around `corners`, with their sigma.
-    fn weighted(corners: &[V], r: f64) -> Vec<(V, f64)> {
+    /// Points on a tube of radius `r` around `corners`, each of sigma 2 mm whatever its
+    /// incidence.
+    fn weighted(corners: &[V], r: f64) -> Vec<Sample> {
         tube(corners, r)
             .iter()
-            .map(|p| (V::new(p[0] as f64, p[1] as f64, p[2] as f64), 0.002))
+            .map(|p| Sample {
+                at: V::new(p[0] as f64, p[1] as f64, p[2] as f64),
+                axial: 0.002,
+                grazing: 0.0,
+                lateral: 0.002,
+                floor: 0.002,
+            })
             .collect()
     }
 
@@ -634,6 +774,45 @@ mod tests {
         let start = vec![truth[0], truth[1], V::new(0.6, 0.0, 0.4)];
         let fit = refine(&pts, start, vec![0.03, 0.03], Some(truth[0]), &cfg);
         assert!((fit.verts[2] - truth[2]).norm() < 0.01, "{:?}", fit.verts);
+    }
+
+    #[test]
+    fn a_count_scores_no_worse_than_fewer_links_less_its_joints() {
+        // Three links fitted worse than two: they are scored as two, less one more joint.
+        let s = frame_scores(&[100.0, 120.0, 90.0], 2, 9.0);
+        assert_eq!(s, vec![-109.0, -118.0, -117.0]);
+    }
+
+    #[test]
+    fn one_frame_counts_at_most_the_floor_against_a_count() {
+        let e = frame_evidence(&[-100.0, -5000.0, -110.0], 40.0);
+        // The best keeps its score (up to the outlier's e^-40), the failed fit loses 40
+        // nats and no more, and a count 10 below stays 10 below.
+        assert!((e[0] + 100.0).abs() < 1e-9, "{e:?}");
+        assert!((e[1] + 140.0).abs() < 1e-9, "{e:?}");
+        assert!((e[2] + 110.0).abs() < 1e-9, "{e:?}");
+        // Even: both halves of the mixture alike.
+        let e = frame_evidence(&[0.0, -40.0], 40.0);
+        assert!((e[1] - (-40.0 + std::f64::consts::LN_2)).abs() < 1e-12, "{e:?}");
+    }
+
+    #[test]
+    fn a_grazing_point_is_less_sure_than_one_facing_the_camera() {
+        let p = Sample::new(V::new(0.0, 0.0, 2.0), 0.0022, 0.0015, 1.0);
+        // Head-on at 2 m: the axial model's 1.7 mm.
+        let head_on = p.sigma(&V::new(0.0, 0.0, -1.0));
+        assert!((head_on - 0.0017).abs() < 1e-9, "{head_on}");
+        // On the axis (no normal): read as head-on.
+        assert_eq!(p.sigma(&V::zeros()), head_on);
+        // Normal 60 degrees off the ray: the grazing term and the lateral jitter (4.4 mm at
+        // 2 m) both show.
+        let tilted = p.sigma(&V::new(60f64.to_radians().sin(), 0.0, -(60f64.to_radians().cos())));
+        assert!(tilted > 2.0 * head_on, "{tilted} against {head_on}");
+        // Edge-on reads as 80 degrees (beyond it the grazing term would explode): 5.5 mm.
+        let edge = p.sigma(&V::new(1.0, 0.0, 0.0));
+        let at_80 = p.sigma(&V::new(80f64.to_radians().sin(), 0.0, -(80f64.to_radians().cos())));
+        assert!((edge - at_80).abs() < 1e-9, "{edge} against {at_80}");
+        assert!((edge - 0.0055).abs() < 0.0002, "{edge}");
     }
 
     #[test]
