@@ -182,7 +182,7 @@ pub struct EstimatorSpec {
 
 /// The estimators `eval` knows, by name. A name may fuse several with `+`, each with
 /// weight 1 or the tempering exponent written after a `^` (`geometric+pipeline^0.5`).
-pub const KNOWN_ESTIMATORS: &[&str] = &[GEOMETRIC, "capsule", "holistic", "pipeline", SKELETON_SPAN];
+pub const KNOWN_ESTIMATORS: &[&str] = &[GEOMETRIC, CAPSULE, "holistic", "pipeline", SKELETON_SPAN];
 
 /// Where the chain's base stands in `setup`'s camera frame: the hint the skeletoniser
 /// orders its centroids from, as perception's tracking would give it.
@@ -208,22 +208,33 @@ pub fn support_plane(camera: &DepthCamera) -> Plane {
 /// What `morph eval` scores when not told: the service's default (the fused estimator)
 /// first, then each part alone and the reference baseline.
 #[cfg(feature = "learned")]
-pub const DEFAULT_SPECS: &[&str] = &[DEFAULT_ESTIMATOR, GEOMETRIC, "pipeline", "holistic", SKELETON_SPAN];
+pub const DEFAULT_SPECS: &[&str] = &[
+    DEFAULT_ESTIMATOR,
+    CAPSULE,
+    GEOMETRIC,
+    "pipeline",
+    "holistic",
+    SKELETON_SPAN,
+];
 /// What `morph eval` scores when not told (no learned models in this build).
 #[cfg(not(feature = "learned"))]
-pub const DEFAULT_SPECS: &[&str] = &[GEOMETRIC, SKELETON_SPAN];
+pub const DEFAULT_SPECS: &[&str] = &[CAPSULE, GEOMETRIC, SKELETON_SPAN];
 
 /// The estimator the service uses: the best fused one measured (README, "Results"). Each
-/// part is calibrated alone; the weights, fitted on the calibration corpus of seed 7002,
-/// temper the two because they watch the same arm and their evidence overlaps.
+/// part is calibrated alone; the weights on the geometric and learned parts, fitted on the
+/// calibration corpus of seed 7002 before the capsule fit joined them, temper the two
+/// because they watch the same arm and their evidence overlaps.
 #[cfg(feature = "learned")]
-pub const DEFAULT_ESTIMATOR: &str = "geometric^0.9+pipeline^0.9";
-/// The estimator the service uses (no learned models in this build).
+pub const DEFAULT_ESTIMATOR: &str = "capsule+geometric^0.9+pipeline^0.9";
+/// The estimator the service uses (no learned models in this build): the capsule fit, the
+/// best training-free one measured.
 #[cfg(not(feature = "learned"))]
-pub const DEFAULT_ESTIMATOR: &str = GEOMETRIC;
+pub const DEFAULT_ESTIMATOR: &str = CAPSULE;
 
 /// Name of the training-free geometric estimator.
 pub const GEOMETRIC: &str = "geometric";
+/// Name of the training-free capsule-chain estimator.
+pub const CAPSULE: &str = "capsule";
 
 /// Builds specs for `names` (each `a` or `a+b+…`). `models_dir` is where learned
 /// estimators will find their weights; the reference estimator needs none.
@@ -243,7 +254,7 @@ pub fn estimator_specs(names: &[String], models_dir: Option<&Path>, cfg: &Config
                     let (g, counts) = (cfg.geometric.clone(), cfg.chain.link_count);
                     Box::new(move || Box::new(GeometricEstimator::new(g.clone(), counts)) as Box<dyn Estimator>)
                 }
-                "capsule" => {
+                CAPSULE => {
                     let (c, g, counts) = (cfg.capsule.clone(), cfg.geometric.clone(), cfg.chain.link_count);
                     Box::new(move || {
                         Box::new(crate::estimation::capsule::CapsuleEstimator::new(
