@@ -53,7 +53,7 @@ pub struct CapsuleConfig {
     pub bin_m: f64,
     /// Residuals beyond this many noise sigmas count linearly (Huber), not squared.
     pub huber_sigmas: f64,
-    /// Factor on the sensor's axial noise model.
+    /// Factor on every sigma of the noise model (axial, grazing, lateral and the floor).
     pub noise_scale: f64,
     /// Least noise sigma, metres.
     pub sigma_floor_m: f64,
@@ -819,13 +819,20 @@ impl Config {
             ("huber_sigmas", c.huber_sigmas),
             ("noise_scale", c.noise_scale),
             ("sigma_floor_m", c.sigma_floor_m),
-            ("lateral_sigma_rad", c.lateral_sigma_rad),
             ("joint_penalty", c.joint_penalty),
             ("frame_floor_nats", c.frame_floor_nats),
             ("temperature", c.temperature),
         ] {
             check(v.is_finite() && v > 0.0, || format!("capsule.{k} = {v}: must be > 0"))?;
         }
+        // No jitter is allowed (the floor keeps every sigma above zero); a tenth of a radian
+        // (a pixel over fx = 10) is no camera.
+        check((0.0..0.1).contains(&c.lateral_sigma_rad), || {
+            format!(
+                "capsule.lateral_sigma_rad = {}: must lie in [0, 0.1)",
+                c.lateral_sigma_rad
+            )
+        })?;
         check(c.max_points >= 32 && c.iterations >= 1, || {
             "capsule: max_points >= 32 and iterations >= 1 are needed".into()
         })?;

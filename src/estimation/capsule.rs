@@ -177,6 +177,11 @@ fn frame_scores(costs: &[f64], min_links: u32, penalty: f64) -> Vec<f64> {
 /// frame's best.
 fn frame_evidence(scores: &[f64], floor: f64) -> Vec<f64> {
     let best = scores.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    // No finite score (an overflowing configuration): the frame says nothing, rather than
+    // leave a NaN in every count's evidence for good.
+    if !best.is_finite() {
+        return vec![0.0; scores.len()];
+    }
     scores
         .iter()
         .map(|&s| {
@@ -794,6 +799,8 @@ mod tests {
         // Even: both halves of the mixture alike.
         let e = frame_evidence(&[0.0, -40.0], 40.0);
         assert!((e[1] - (-40.0 + std::f64::consts::LN_2)).abs() < 1e-12, "{e:?}");
+        // No finite score: nothing said, no NaN.
+        assert_eq!(frame_evidence(&[f64::NEG_INFINITY; 3], 40.0), vec![0.0; 3]);
     }
 
     #[test]
