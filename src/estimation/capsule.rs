@@ -40,7 +40,8 @@ struct Fit {
     cost: f64,
 }
 
-/// One count's record: its last fit (the next frame's start), the summed cost, the summed
+/// One count's record: its last fit (the next frame's start), the summed cost (read only by
+/// the debug log, which the offline calibration in docs/experiments.md parses), the summed
 /// per-frame evidence, the link lengths of the last `LENGTH_HISTORY` fits and its joints.
 #[derive(Debug, Clone, Default)]
 struct Track {

@@ -217,16 +217,6 @@ impl GeometricEstimator {
         }
     }
 
-    /// The contact seen in the most frames: where the base stands.
-    fn base_contact(&self) -> Option<V> {
-        self.contacts.base()
-    }
-
-    /// Counts this frame's contacts (see [`Contacts::note`]).
-    fn note_contacts(&mut self, seen: &[V]) {
-        self.contacts.note(seen);
-    }
-
     fn cell_of(&self, s: f64) -> usize {
         (s / self.cfg.bin_m).floor().max(0.0) as usize
     }
@@ -614,7 +604,7 @@ impl GeometricEstimator {
         // No cell is seen, nor an onset found, in more frames than there are.
         self.evidence.reserve(self.frames);
         let Some((fit, ev)) = fit else { return };
-        self.note_contacts(&ev.contacts);
+        self.contacts.note(&ev.contacts);
         let cells = self.cell_of(ev.arc_max) + 1;
         self.grow_cells(cells);
         self.arc_max = self.arc_max.max(ev.arc_max);
@@ -942,7 +932,7 @@ impl Estimator for GeometricEstimator {
     }
 
     fn observe(&mut self, frame: &ArmFrame<'_>) {
-        let base = self.base_contact();
+        let base = self.contacts.base();
         let far = nearest_rank(&self.arc_ends, 0.9);
         let fit = frame
             .support
@@ -2817,9 +2807,9 @@ mod tests {
         let base = V::new(0.1, 0.2, 0.0);
         for k in 0..10 {
             // The tip touches the plane in a different place every frame.
-            est.note_contacts(&[base, V::new(0.5 + 0.1 * k as f64, 0.0, 0.0)]);
+            est.contacts.note(&[base, V::new(0.5 + 0.1 * k as f64, 0.0, 0.0)]);
         }
-        est.note_contacts(&[V::new(2.0, 0.0, 0.0)]);
-        assert!((est.base_contact().unwrap() - base).norm() < 1e-9);
+        est.contacts.note(&[V::new(2.0, 0.0, 0.0)]);
+        assert!((est.contacts.base().unwrap() - base).norm() < 1e-9);
     }
 }
