@@ -17,7 +17,7 @@ struct Cli {
     /// Configuration file (TOML); the embedded default when omitted.
     #[arg(long, global = true)]
     config: Option<PathBuf>,
-    /// More logging (-v info, -vv debug).
+    /// More logging (-v info, -vv debug, -vvv trace).
     #[arg(short, long, global = true, action = clap::ArgAction::Count)]
     verbose: u8,
     #[command(subcommand)]
@@ -356,7 +356,8 @@ fn main() -> ExitCode {
     let level = match cli.verbose {
         0 => tracing::Level::WARN,
         1 => tracing::Level::INFO,
-        _ => tracing::Level::DEBUG,
+        2 => tracing::Level::DEBUG,
+        _ => tracing::Level::TRACE,
     };
     tracing_subscriber::fmt()
         .with_max_level(level)

@@ -8,7 +8,7 @@
 
 use std::collections::VecDeque;
 
-use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
+use nalgebra::{DMatrix, DVector, Matrix3, SMatrix, SVector, Vector3};
 
 use crate::config::{CapsuleConfig, GeometricConfig};
 use crate::estimation::geometric::{Contacts, geodesic_from_base, with_failure_share};
@@ -101,14 +101,17 @@ const MAX_INCIDENCE_RAD: f64 = 80.0 * std::f64::consts::PI / 180.0;
 /// Its cosine (cos 80°).
 const MAX_INCIDENCE_COS: f64 = 0.173_648_177_666_930_4;
 
-/// One point and its sensor noise (NOTES.md's Kinect v2 model): the axial sigma grows where
-/// the ray grazes the surface, and the lateral jitter shows along the surface's normal
-/// there, so a point on a link's silhouette is several times less sure than one facing
-/// the camera.
+/// One point and its sensor noise (NOTES.md's Kinect v2 model, as `sim::render` draws it):
+/// the depth's sigma grows where the ray grazes the surface and moves the point along its
+/// ray, and the pixel's lateral jitter moves it across the optical axis, so a point on a
+/// link's silhouette is several times less sure than one facing the camera.
 #[derive(Debug, Clone, Copy)]
 struct Sample {
     at: V,
-    /// Axial sigma head-on, the grazing term's factor, the lateral sigma and the least
+    /// The point's range, metres.
+    range: f64,
+    /// Along the ray: the sigma head-on and the grazing term's factor (the depth's, scaled
+    /// by range over depth); across the optical axis: the lateral sigma; and the least
     /// sigma, metres.
     axial: f64,
     grazing: f64,
@@ -117,14 +120,18 @@ struct Sample {
 }
 
 impl Sample {
-    /// The point's noise model at range `|at|` (Fankhauser et al.'s formula, millimetres in,
+    /// The point's noise model at depth `at.z` (Fankhauser et al.'s formula, millimetres in,
     /// metres out), all scaled by `scale`.
     fn new(at: V, lateral_rad: f64, floor: f64, scale: f64) -> Self {
-        let z = at.norm();
+        let range = at.norm();
+        // Behind or at the camera there is no depth to read: the range stands in.
+        let z = if at.z > 1e-6 { at.z } else { range };
+        let along = if z > 1e-12 { range / z } else { 1.0 };
         Self {
             at,
-            axial: scale * (1.5 - 0.5 * z + 0.3 * z * z) * 1e-3,
-            grazing: scale * 0.1 * z * z.sqrt() * 1e-3,
+            range,
+            axial: scale * along * (1.5 - 0.5 * z + 0.3 * z * z) * 1e-3,
+            grazing: scale * along * 0.1 * z * z.sqrt() * 1e-3,
             lateral: scale * lateral_rad * z,
             floor: scale * floor,
         }
@@ -134,8 +141,9 @@ impl Sample {
     /// point lies on a link's axis, read as head-on).
     #[inline]
     fn sigma(&self, normal: &V) -> f64 {
-        let z = self.at.norm();
-        let cos = if z > 1e-12 && normal.norm_squared() > 0.5 {
+        let z = self.range;
+        let facing = z > 1e-12 && normal.norm_squared() > 0.5;
+        let cos = if facing {
             (normal.dot(&self.at) / z).abs().min(1.0)
         } else {
             1.0
@@ -143,15 +151,39 @@ impl Sample {
         let (theta, cos) = if cos < MAX_INCIDENCE_COS {
             (MAX_INCIDENCE_RAD, MAX_INCIDENCE_COS)
         } else {
-            (cos.acos(), cos)
+            (acos_unit(cos), cos)
         };
-        let sin = (1.0 - cos * cos).max(0.0).sqrt();
+        // The jitter lies in the image plane: its share of the normal is the normal's part
+        // across the optical axis.
+        let across = if facing {
+            (1.0 - normal.z * normal.z).max(0.0)
+        } else {
+            0.0
+        };
         let g = std::f64::consts::FRAC_PI_2 - theta;
         let axial = self.axial + self.grazing * theta * theta / (g * g);
-        (axial * axial * cos * cos + self.lateral * self.lateral * sin * sin)
+        (axial * axial * cos * cos + self.lateral * self.lateral * across)
             .sqrt()
             .max(self.floor)
     }
+}
+
+/// `acos` on [0, 1] to 2e-8 rad (Abramowitz and Stegun 4.4.46): libm's took a tenth of
+/// the frame, read once per point per cost pass.
+#[inline]
+fn acos_unit(x: f64) -> f64 {
+    const A: [f64; 8] = [
+        1.570_796_305_0,
+        -0.214_598_801_6,
+        0.088_978_987_4,
+        -0.050_174_304_6,
+        0.030_891_881_0,
+        -0.017_088_125_6,
+        0.006_670_090_1,
+        -0.001_262_491_1,
+    ];
+    let poly = A.iter().rev().fold(0.0, |acc, &a| acc * x + a);
+    (1.0 - x).max(0.0).sqrt() * poly
 }
 
 /// One frame's score for each count from its fits' `costs` (the first for `min_links`):
@@ -222,6 +254,7 @@ fn note_joints(records: &mut Vec<JointRecord>, verts: &[V], frame: u32) {
     }
 }
 
+#[cfg(test)]
 /// Closest point parameter and distance from `p` to the segment `a`–`b`.
 #[inline]
 fn seg_closest(p: &V, a: &V, b: &V) -> (f64, V, f64) {
@@ -248,20 +281,49 @@ fn huber(x: f64, c: f64) -> (f64, f64) {
     }
 }
 
+/// One capsule as the nearest-surface search reads it: its axis from `a` along `ab`, the
+/// inverse of its squared length (0 when degenerate) and its radius.
+#[derive(Debug, Clone, Copy)]
+struct Capsule {
+    a: V,
+    ab: V,
+    inv_l2: f64,
+    r: f64,
+}
+
+/// The chain's capsules, computed once per cost pass rather than once per point.
+fn capsules(verts: &[V], radii: &[f64], out: &mut Vec<Capsule>) {
+    out.clear();
+    out.extend(radii.iter().enumerate().map(|(k, &r)| {
+        let ab = verts[k + 1] - verts[k];
+        let l2 = ab.norm_squared();
+        Capsule {
+            a: verts[k],
+            ab,
+            inv_l2: if l2 > 1e-18 { 1.0 / l2 } else { 0.0 },
+            r,
+        }
+    }));
+}
+
 /// The capsule whose surface lies nearest `p`: its index, the closest point's parameter on
 /// its axis, the unit direction from there to `p` (zero on the axis) and the signed
 /// distance from the surface. The first of equals wins.
 #[inline]
-fn nearest_surface(p: &V, verts: &[V], radii: &[f64]) -> (usize, f64, V, f64) {
-    let mut best = (0, 0.0, V::zeros(), f64::INFINITY);
-    for (k, r) in radii.iter().enumerate() {
-        let (t, c, d) = seg_closest(p, &verts[k], &verts[k + 1]);
-        if d - r < best.3 {
-            let u = if d > 1e-12 { (p - c) / d } else { V::zeros() };
-            best = (k, t, u, d - r);
+fn nearest_surface(p: &V, caps: &[Capsule]) -> (usize, f64, V, f64) {
+    let (mut best, mut best_sdf, mut best_t, mut best_off) = (0, f64::INFINITY, 0.0, V::zeros());
+    for (k, cap) in caps.iter().enumerate() {
+        let ap = p - cap.a;
+        let t = (ap.dot(&cap.ab) * cap.inv_l2).clamp(0.0, 1.0);
+        let off = ap - cap.ab * t;
+        let sdf = off.norm() - cap.r;
+        if sdf < best_sdf {
+            (best, best_sdf, best_t, best_off) = (k, sdf, t, off);
         }
     }
-    best
+    let d = best_sdf + caps.get(best).map_or(0.0, |c| c.r);
+    let u = if d > 1e-12 { best_off / d } else { V::zeros() };
+    (best, best_t, u, best_sdf)
 }
 
 /// Where a point meets a chain: the nearest capsule, the parameter along its axis, the unit
@@ -280,10 +342,12 @@ struct Contact {
 /// to the camera buys nothing by it). Each point's contact is left in `contacts`, which the
 /// next step's Jacobian reads instead of searching again.
 fn chain_cost_into(pts: &[Sample], verts: &[V], radii: &[f64], c: f64, contacts: &mut Vec<Contact>) -> f64 {
+    let mut caps = Vec::with_capacity(radii.len());
+    capsules(verts, radii, &mut caps);
     contacts.clear();
     pts.iter()
         .map(|p| {
-            let (link, t, normal, sdf) = nearest_surface(&p.at, verts, radii);
+            let (link, t, normal, sdf) = nearest_surface(&p.at, &caps);
             let sigma = p.sigma(&normal);
             contacts.push(Contact {
                 link,
@@ -323,18 +387,17 @@ fn refine(pts: &[Sample], mut verts: Vec<V>, mut radii: Vec<f64>, base: Option<V
     let mut objective = cost + prior(&verts, &radii);
     let mut mu = 1e-3;
     for _ in 0..prm.iterations {
-        let mut h = DMatrix::<f64>::zeros(dim, dim);
-        let mut g = DVector::<f64>::zeros(dim);
+        // Each point touches one link's two end vertices and radius: its 7 x 7 block is
+        // summed per link, and the blocks are laid into the normal equations after.
+        let mut blocks = vec![(SMatrix::<f64, 7, 7>::zeros(), SVector::<f64, 7>::zeros()); n];
         for contact in &near {
             // The sigma is held for the step (iteratively reweighted).
-            let (bk, bt, bu, s) = (contact.link, contact.t, contact.normal, contact.sigma);
+            let (bt, bu, s) = (contact.t, contact.normal, contact.sigma);
             let r = contact.sdf / s;
             let (_, w) = huber(r, c);
             // d(residual)/d(params), scaled by 1/s.
-            let (a0, a1) = (3 * bk, 3 * (bk + 1));
-            let idx = [a0, a0 + 1, a0 + 2, a1, a1 + 1, a1 + 2, 3 * (n + 1) + bk];
             let (ta, tb) = (-(1.0 - bt) / s, -bt / s);
-            let jac = [
+            let jac = SVector::<f64, 7>::from([
                 ta * bu.x,
                 ta * bu.y,
                 ta * bu.z,
@@ -342,11 +405,20 @@ fn refine(pts: &[Sample], mut verts: Vec<V>, mut radii: Vec<f64>, base: Option<V
                 tb * bu.y,
                 tb * bu.z,
                 -1.0 / s,
-            ];
-            for (&i, &ji) in idx.iter().zip(&jac) {
-                g[i] += w * ji * r;
-                for (&j, &jj) in idx.iter().zip(&jac) {
-                    h[(i, j)] += w * ji * jj;
+            ]);
+            let (hk, gk) = &mut blocks[contact.link];
+            hk.ger(w, &jac, &jac, 1.0);
+            gk.axpy(w * r, &jac, 1.0);
+        }
+        let mut h = DMatrix::<f64>::zeros(dim, dim);
+        let mut g = DVector::<f64>::zeros(dim);
+        for (k, (hk, gk)) in blocks.iter().enumerate() {
+            let (a0, a1) = (3 * k, 3 * (k + 1));
+            let idx = [a0, a0 + 1, a0 + 2, a1, a1 + 1, a1 + 2, 3 * (n + 1) + k];
+            for (bi, &i) in idx.iter().enumerate() {
+                g[i] += gk[bi];
+                for (bj, &j) in idx.iter().enumerate() {
+                    h[(i, j)] += hk[(bi, bj)];
                 }
             }
         }
@@ -572,6 +644,16 @@ impl Estimator for CapsuleEstimator {
             };
             below = best.cost;
             costs.push(best.cost);
+            if tracing::enabled!(tracing::Level::TRACE) {
+                let f = |v: &mut dyn Iterator<Item = f64>| v.map(|x| format!("{x:.4}")).collect::<Vec<_>>().join(" ");
+                let lengths = f(&mut best.verts.windows(2).map(|w| (w[1] - w[0]).norm()));
+                let radii = f(&mut best.radii.iter().copied());
+                tracing::trace!(
+                    "capsule fit {} cost {:.1} lengths {lengths} radii {radii}",
+                    best.radii.len(),
+                    best.cost
+                );
+            }
             if track.lengths.len() == LENGTH_HISTORY {
                 track.lengths.pop_front();
             }
@@ -739,6 +821,7 @@ mod tests {
             .iter()
             .map(|p| Sample {
                 at: V::new(p[0] as f64, p[1] as f64, p[2] as f64),
+                range: V::new(p[0] as f64, p[1] as f64, p[2] as f64).norm(),
                 axial: 0.002,
                 grazing: 0.0,
                 lateral: 0.002,
@@ -816,11 +899,72 @@ mod tests {
         // 2 m) both show.
         let tilted = p.sigma(&V::new(60f64.to_radians().sin(), 0.0, -(60f64.to_radians().cos())));
         assert!(tilted > 2.0 * head_on, "{tilted} against {head_on}");
-        // Edge-on reads as 80 degrees (beyond it the grazing term would explode): 5.5 mm.
+        // Edge-on reads as 80 degrees (beyond it the grazing term would explode), less the
+        // lateral jitter's small share along the ray: 5.5 mm either way.
         let edge = p.sigma(&V::new(1.0, 0.0, 0.0));
         let at_80 = p.sigma(&V::new(80f64.to_radians().sin(), 0.0, -(80f64.to_radians().cos())));
-        assert!((edge - at_80).abs() < 1e-9, "{edge} against {at_80}");
+        assert!(edge >= at_80 && edge - at_80 < 1e-4, "{edge} against {at_80}");
         assert!((edge - 0.0055).abs() < 0.0002, "{edge}");
+    }
+
+    #[test]
+    fn the_fast_acos_is_accurate_on_the_unit_interval() {
+        for i in 0..=10_000 {
+            let x = i as f64 / 10_000.0;
+            assert!((acos_unit(x) - x.acos()).abs() < 1e-7, "x {x}");
+        }
+    }
+
+    #[test]
+    fn the_nearest_capsule_matches_a_search_over_segments() {
+        let verts = [
+            V::new(0.0, 0.0, 1.5),
+            V::new(0.0, 0.0, 1.9),
+            V::new(0.3, 0.1, 2.0),
+            V::new(0.3, 0.1, 2.0),
+        ];
+        let radii = [0.03, 0.02, 0.04];
+        let mut caps = Vec::new();
+        capsules(&verts, &radii, &mut caps);
+        for p in [
+            V::new(0.05, 0.0, 1.7),
+            V::new(0.2, 0.1, 2.1),
+            V::new(0.3, 0.1, 2.0),
+            V::new(-0.1, 0.2, 1.4),
+        ] {
+            let (k, t, u, sdf) = nearest_surface(&p, &caps);
+            let sdfs: Vec<f64> = (0..3)
+                .map(|j| seg_closest(&p, &verts[j], &verts[j + 1]).2 - radii[j])
+                .collect();
+            let best = sdfs.iter().copied().fold(f64::INFINITY, f64::min);
+            assert!(
+                (sdf - best).abs() < 1e-12 && (sdfs[k] - best).abs() < 1e-12,
+                "{p:?}: {sdfs:?} against {k} {sdf}"
+            );
+            let (t_ref, c, d) = seg_closest(&p, &verts[k], &verts[k + 1]);
+            assert!((t - t_ref).abs() < 1e-12, "{t} against {t_ref}");
+            // The unit direction out to the point, zero where the point sits on the axis.
+            let expected = if d > 1e-12 { (p - c) / d } else { V::zeros() };
+            assert!((u - expected).norm() < 1e-9, "{u:?} against {expected:?}");
+        }
+    }
+
+    #[test]
+    fn an_off_axis_point_reads_the_depth_sigma_along_its_ray() {
+        // 2 m deep, 1 m to the side: the simulator draws the depth's 1.7 mm at z = 2 m and
+        // moves the point along its ray by that over cos(ray, optical axis).
+        let at = V::new(1.0, 0.0, 2.0);
+        let p = Sample::new(at, 0.0022, 0.0015, 1.0);
+        let facing = p.sigma(&(-at.normalize()));
+        let expected = 0.0017 * at.norm() / at.z;
+        assert!((facing - expected).abs() < 1e-9, "{facing} against {expected}");
+        // The lateral jitter is in the image plane, sized by the depth: 4.4 mm at 2 m for a
+        // normal across the optical axis that the ray meets at 80 degrees or more.
+        let across = p.sigma(&V::new(0.0, 1.0, 0.0));
+        let axial_80 = 0.0017 + 0.1e-3 * 2f64.powf(1.5) * (80f64 / 10.0).powi(2);
+        let expected =
+            ((axial_80 * at.norm() / at.z * 0.173_648_177_666_930_4).powi(2) + (0.0022 * 2.0f64).powi(2)).sqrt();
+        assert!((across - expected).abs() < 1e-6, "{across} against {expected}");
     }
 
     #[test]

@@ -221,11 +221,12 @@ pub const DEFAULT_SPECS: &[&str] = &[
 pub const DEFAULT_SPECS: &[&str] = &[CAPSULE, GEOMETRIC, SKELETON_SPAN];
 
 /// The estimator the service uses: the best fused one measured (README, "Results"). Each
-/// part is calibrated alone; the weights on the geometric and learned parts, fitted on the
-/// calibration corpus of seed 7002 before the capsule fit joined them, temper the two
-/// because they watch the same arm and their evidence overlaps.
+/// part is calibrated alone; the weights on the geometric and learned parts, fitted with
+/// the capsule's temperature on the calibration seeds 7003, 7005 and 7006
+/// (docs/experiments.md, "The noise along the ray, a cheaper fit and a tempered capsule"),
+/// let them outvote a capsule fit whose margin is thin without outvoting a clear one.
 #[cfg(feature = "learned")]
-pub const DEFAULT_ESTIMATOR: &str = "capsule+geometric^0.9+pipeline^0.9";
+pub const DEFAULT_ESTIMATOR: &str = "capsule+geometric^0.5+pipeline^0.5";
 /// The estimator the service uses (no learned models in this build): the capsule fit, the
 /// best training-free one measured.
 #[cfg(not(feature = "learned"))]
@@ -395,6 +396,19 @@ pub fn evaluate_sequence(
                 .collect();
             let refs: Vec<(&str, f64, &crate::estimation::Estimate)> =
                 estimates.iter().map(|(n, w, e)| (n.as_str(), *w, e)).collect();
+            // Each part's evidence per frame, for refitting weights and calibration offline
+            // (docs/experiments.md parses these lines).
+            if tracing::enabled!(tracing::Level::TRACE) {
+                for (name, w, e) in &estimates {
+                    let ll: Vec<String> = e.log_likelihood.iter().map(|x| format!("{x:.3}")).collect();
+                    tracing::trace!(
+                        "part seq {} frame {} {name}^{w} ll {}",
+                        record.id,
+                        af.index,
+                        ll.join(" ")
+                    );
+                }
+            }
             belief.fuse(frame.time_s, &refs);
             p_true.push(belief.probability(true_count));
         }
