@@ -952,11 +952,14 @@ mod tests {
     #[test]
     fn an_off_axis_point_reads_the_depth_sigma_along_its_ray() {
         // 2 m deep, 1 m to the side: the simulator draws the depth's 1.7 mm at z = 2 m and
-        // moves the point along its ray by that over cos(ray, optical axis).
+        // moves the point along its ray by that over cos(ray, optical axis); its lateral
+        // jitter (4.4 mm at that depth, in the image plane) shows along a normal that faces
+        // the camera as far as that normal leans off the optical axis.
         let at = V::new(1.0, 0.0, 2.0);
         let p = Sample::new(at, 0.0022, 0.0015, 1.0);
-        let facing = p.sigma(&(-at.normalize()));
-        let expected = 0.0017 * at.norm() / at.z;
+        let n = -at.normalize();
+        let facing = p.sigma(&n);
+        let expected = ((0.0017 * at.norm() / at.z).powi(2) + (0.0044f64).powi(2) * (1.0 - n.z * n.z)).sqrt();
         assert!((facing - expected).abs() < 1e-9, "{facing} against {expected}");
         // The lateral jitter is in the image plane, sized by the depth: 4.4 mm at 2 m for a
         // normal across the optical axis that the ray meets at 80 degrees or more.
