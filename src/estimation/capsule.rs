@@ -141,10 +141,9 @@ impl Sample {
     /// point lies on a link's axis, read as head-on).
     #[inline]
     fn sigma(&self, normal: &V) -> f64 {
-        let z = self.range;
-        let facing = z > 1e-12 && normal.norm_squared() > 0.5;
+        let facing = self.range > 1e-12 && normal.norm_squared() > 0.5;
         let cos = if facing {
-            (normal.dot(&self.at) / z).abs().min(1.0)
+            (normal.dot(&self.at) / self.range).abs().min(1.0)
         } else {
             1.0
         };
@@ -292,18 +291,21 @@ struct Capsule {
 }
 
 /// The chain's capsules, computed once per cost pass rather than once per point.
-fn capsules(verts: &[V], radii: &[f64], out: &mut Vec<Capsule>) {
-    out.clear();
-    out.extend(radii.iter().enumerate().map(|(k, &r)| {
-        let ab = verts[k + 1] - verts[k];
-        let l2 = ab.norm_squared();
-        Capsule {
-            a: verts[k],
-            ab,
-            inv_l2: if l2 > 1e-18 { 1.0 / l2 } else { 0.0 },
-            r,
-        }
-    }));
+fn capsules(verts: &[V], radii: &[f64]) -> Vec<Capsule> {
+    radii
+        .iter()
+        .enumerate()
+        .map(|(k, &r)| {
+            let ab = verts[k + 1] - verts[k];
+            let l2 = ab.norm_squared();
+            Capsule {
+                a: verts[k],
+                ab,
+                inv_l2: if l2 > 1e-18 { 1.0 / l2 } else { 0.0 },
+                r,
+            }
+        })
+        .collect()
 }
 
 /// The capsule whose surface lies nearest `p`: its index, the closest point's parameter on
@@ -342,8 +344,7 @@ struct Contact {
 /// to the camera buys nothing by it). Each point's contact is left in `contacts`, which the
 /// next step's Jacobian reads instead of searching again.
 fn chain_cost_into(pts: &[Sample], verts: &[V], radii: &[f64], c: f64, contacts: &mut Vec<Contact>) -> f64 {
-    let mut caps = Vec::with_capacity(radii.len());
-    capsules(verts, radii, &mut caps);
+    let caps = capsules(verts, radii);
     contacts.clear();
     pts.iter()
         .map(|p| {
@@ -819,13 +820,16 @@ mod tests {
     fn weighted(corners: &[V], r: f64) -> Vec<Sample> {
         tube(corners, r)
             .iter()
-            .map(|p| Sample {
-                at: V::new(p[0] as f64, p[1] as f64, p[2] as f64),
-                range: V::new(p[0] as f64, p[1] as f64, p[2] as f64).norm(),
-                axial: 0.002,
-                grazing: 0.0,
-                lateral: 0.002,
-                floor: 0.002,
+            .map(|p| {
+                let at = V::new(p[0] as f64, p[1] as f64, p[2] as f64);
+                Sample {
+                    at,
+                    range: at.norm(),
+                    axial: 0.002,
+                    grazing: 0.0,
+                    lateral: 0.002,
+                    floor: 0.002,
+                }
             })
             .collect()
     }
@@ -924,8 +928,7 @@ mod tests {
             V::new(0.3, 0.1, 2.0),
         ];
         let radii = [0.03, 0.02, 0.04];
-        let mut caps = Vec::new();
-        capsules(&verts, &radii, &mut caps);
+        let caps = capsules(&verts, &radii);
         for p in [
             V::new(0.05, 0.0, 1.7),
             V::new(0.2, 0.1, 2.1),
