@@ -31,6 +31,9 @@ const LENGTH_HISTORY: usize = 300;
 const MAX_CURVE_BINS: usize = 2000;
 /// Least sigma reported for a link length, metres.
 const MIN_LENGTH_SIGMA_M: f64 = 0.001;
+/// Levenberg–Marquardt stops after a step that lowers the objective by less than this,
+/// nats (a frame's cost is a few hundred; counts are told apart by several).
+const CONVERGED_NATS: f64 = 0.01;
 
 /// One frame's chain for one count: vertices base..tip and a radius per link.
 #[derive(Debug, Clone)]
@@ -458,9 +461,11 @@ fn refine(pts: &[Sample], mut verts: Vec<V>, mut radii: Vec<f64>, base: Option<V
                 radii = nr;
                 cost = nc;
                 std::mem::swap(&mut near, &mut trial);
+                // A step that gains almost nothing has converged: the next would only burn
+                // its damped trials (a cost pass each) finding no better.
+                improved = objective - no > CONVERGED_NATS;
                 objective = no;
                 mu = (mu * 0.3).max(1e-7);
-                improved = true;
                 break;
             }
             mu *= 10.0;
