@@ -894,6 +894,12 @@ mod tests {
                 "capsule.lateral_sigma_rad",
             ),
             ("huber_sigmas = 2.0", "huber_sigmas = nan", "capsule.huber_sigmas"),
+            ("temperature = 25.0", "temperature = 0.0", "capsule.temperature"),
+            (
+                "failure_share = 0.2\n",
+                "failure_share = 1.0\n",
+                "capsule.failure_share",
+            ),
             ("max_points = 400", "max_points = 4", "capsule: max_points"),
         ] {
             assert!(DEFAULT_TOML.contains(from), "{from}");

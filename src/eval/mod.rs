@@ -221,10 +221,11 @@ pub const DEFAULT_SPECS: &[&str] = &[
 pub const DEFAULT_SPECS: &[&str] = &[CAPSULE, GEOMETRIC, SKELETON_SPAN];
 
 /// The estimator the service uses: the best fused one measured (README, "Results"). Each
-/// part is calibrated alone; the weights on the geometric and learned parts, fitted with
-/// the capsule's temperature on the calibration seeds 7003, 7005 and 7006
-/// (docs/experiments.md, "The noise along the ray, a cheaper fit and a tempered capsule"),
-/// let them outvote a capsule fit whose margin is thin without outvoting a clear one.
+/// part is calibrated alone; the weights on the geometric and learned parts, fitted on the
+/// calibration seeds 7003, 7005 and 7006 (docs/experiments.md, "The noise along the ray, a
+/// cheaper fit and a tempered capsule"; the capsule's temperature and share since refitted
+/// on paper motion alone), let them outvote a capsule fit whose margin is thin without
+/// outvoting a clear one.
 #[cfg(feature = "learned")]
 pub const DEFAULT_ESTIMATOR: &str = "capsule+geometric^0.5+pipeline^0.5";
 /// The estimator the service uses (no learned models in this build): the capsule fit, the
