@@ -218,7 +218,7 @@ pub const DEFAULT_SPECS: &[&str] = &[
 ];
 /// What `morph eval` scores when not told (no learned models in this build).
 #[cfg(not(feature = "learned"))]
-pub const DEFAULT_SPECS: &[&str] = &[CAPSULE, GEOMETRIC, SKELETON_SPAN];
+pub const DEFAULT_SPECS: &[&str] = &[DEFAULT_ESTIMATOR, CAPSULE, GEOMETRIC, SKELETON_SPAN];
 
 /// The estimator the service uses: the best fused one measured (README, "Results"). Each
 /// part is calibrated alone; the weights on the geometric and learned parts, fitted on the
@@ -228,10 +228,12 @@ pub const DEFAULT_SPECS: &[&str] = &[CAPSULE, GEOMETRIC, SKELETON_SPAN];
 /// outvoting a clear one.
 #[cfg(feature = "learned")]
 pub const DEFAULT_ESTIMATOR: &str = "capsule+geometric^0.5+pipeline^0.5";
-/// The estimator the service uses (no learned models in this build): the capsule fit, the
-/// best training-free one measured.
+/// The estimator the service uses (no learned models in this build): the two training-free
+/// parts fused with the default's weight. On paper-motion calibration (7003 + 7005) it errs
+/// where the capsule alone does, but is calibrated (ECE 0.032 against 0.071) and says 0.95,
+/// which the capsule's share stops it from saying alone.
 #[cfg(not(feature = "learned"))]
-pub const DEFAULT_ESTIMATOR: &str = CAPSULE;
+pub const DEFAULT_ESTIMATOR: &str = "capsule+geometric^0.5";
 
 /// Name of the training-free geometric estimator.
 pub const GEOMETRIC: &str = "geometric";
