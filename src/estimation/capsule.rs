@@ -437,7 +437,7 @@ fn refine(pts: &[Sample], mut verts: Vec<V>, mut radii: Vec<f64>, base: Option<V
             g[i] += RADIUS_WEIGHT * (rk - RADIUS_PRIOR_M);
             h[(i, i)] += RADIUS_WEIGHT;
         }
-        let mut improved = false;
+        let mut go_on = false;
         for _ in 0..6 {
             let mut a = h.clone();
             for i in 0..dim {
@@ -463,14 +463,14 @@ fn refine(pts: &[Sample], mut verts: Vec<V>, mut radii: Vec<f64>, base: Option<V
                 std::mem::swap(&mut near, &mut trial);
                 // A step that gains almost nothing has converged: the next would only burn
                 // its damped trials (a cost pass each) finding no better.
-                improved = objective - no > CONVERGED_NATS;
+                go_on = objective - no > CONVERGED_NATS;
                 objective = no;
                 mu = (mu * 0.3).max(1e-7);
                 break;
             }
             mu *= 10.0;
         }
-        if !improved {
+        if !go_on {
             break;
         }
     }
