@@ -311,24 +311,81 @@ fn capsules(verts: &[V], radii: &[f64]) -> Vec<Capsule> {
         .collect()
 }
 
-/// The capsule whose surface lies nearest `p`: its index, the closest point's parameter on
-/// its axis, the unit direction from there to `p` (zero on the axis) and the signed
-/// distance from the surface. The first of equals wins.
-#[inline]
-fn nearest_surface(p: &V, caps: &[Capsule]) -> (usize, f64, V, f64) {
-    let (mut best, mut best_sdf, mut best_t, mut best_off) = (0, f64::INFINITY, 0.0, V::zeros());
-    for (k, cap) in caps.iter().enumerate() {
-        let ap = p - cap.a;
-        let t = (ap.dot(&cap.ab) * cap.inv_l2).clamp(0.0, 1.0);
-        let off = ap - cap.ab * t;
-        let sdf = off.norm() - cap.r;
-        if sdf < best_sdf {
-            (best, best_sdf, best_t, best_off) = (k, sdf, t, off);
+/// A frame's samples, their coordinates also laid out one array per axis: the nearest-capsule
+/// pass runs down whole arrays, which the compiler vectorises, rather than point by point.
+#[derive(Debug, Clone, Default)]
+struct Cloud {
+    samples: Vec<Sample>,
+    xyz: [Vec<f64>; 3],
+}
+
+impl Cloud {
+    fn new(samples: Vec<Sample>) -> Self {
+        let xyz = std::array::from_fn(|a| samples.iter().map(|s| s.at[a]).collect());
+        Self { samples, xyz }
+    }
+
+    fn len(&self) -> usize {
+        self.samples.len()
+    }
+}
+
+/// Every point's signed distance from every capsule's surface, one row of points per
+/// capsule: the rows are straight arithmetic down whole arrays, which the compiler
+/// vectorises, and the nearest capsule is then read once per point. Scratch for one cost
+/// pass, kept to spare the allocations.
+#[derive(Debug, Clone, Default)]
+struct Nearest {
+    caps: Vec<Capsule>,
+    sdf: Vec<f64>,
+    points: usize,
+}
+
+impl Nearest {
+    /// Measures each point's signed distance from each capsule of the chain.
+    fn search(&mut self, cloud: &Cloud, verts: &[V], radii: &[f64]) {
+        let m = cloud.len();
+        self.caps.clear();
+        self.caps.extend(capsules(verts, radii));
+        self.points = m;
+        self.sdf.clear();
+        self.sdf.resize(m * self.caps.len(), 0.0);
+        let [x, y, z] = &cloud.xyz;
+        let (x, y, z) = (&x[..m], &y[..m], &z[..m]);
+        for (cap, row) in self.caps.iter().zip(self.sdf.chunks_exact_mut(m.max(1))) {
+            let (a, ab, inv_l2, r) = (cap.a, cap.ab, cap.inv_l2, cap.r);
+            for (i, out) in row.iter_mut().enumerate() {
+                let (px, py, pz) = (x[i] - a.x, y[i] - a.y, z[i] - a.z);
+                let t = ((px * ab.x + py * ab.y + pz * ab.z) * inv_l2).max(0.0).min(1.0);
+                let (qx, qy, qz) = (px - ab.x * t, py - ab.y * t, pz - ab.z * t);
+                *out = (qx * qx + qy * qy + qz * qz).sqrt() - r;
+            }
         }
     }
-    let d = best_sdf + caps.get(best).map_or(0.0, |c| c.r);
-    let u = if d > 1e-12 { best_off / d } else { V::zeros() };
-    (best, best_t, u, best_sdf)
+
+    /// Point `i` (at `p`)'s nearest capsule (the first of equals), the parameter of the
+    /// closest point on its axis, the unit direction from there out to the point (zero on
+    /// the axis) and the signed distance.
+    #[inline]
+    fn at(&self, i: usize, p: &V) -> (usize, f64, V, f64) {
+        let (mut k, mut sdf) = (0, f64::INFINITY);
+        for (j, row) in self.sdf.chunks_exact(self.points.max(1)).enumerate() {
+            if row[i] < sdf {
+                (k, sdf) = (j, row[i]);
+            }
+        }
+        let Some(cap) = self.caps.get(k) else {
+            return (0, 0.0, V::zeros(), f64::INFINITY);
+        };
+        let ap = p - cap.a;
+        let t = ((ap.x * cap.ab.x + ap.y * cap.ab.y + ap.z * cap.ab.z) * cap.inv_l2)
+            .max(0.0)
+            .min(1.0);
+        let off = ap - cap.ab * t;
+        let d = sdf + cap.r;
+        let u = if d > 1e-12 { off / d } else { V::zeros() };
+        (k, t, u, sdf)
+    }
 }
 
 /// Where a point meets a chain: the nearest capsule, the parameter along its axis, the unit
@@ -346,12 +403,25 @@ struct Contact {
 /// its own sigma there, plus the log of that sigma (a chain that turns its surfaces edge-on
 /// to the camera buys nothing by it). Each point's contact is left in `contacts`, which the
 /// next step's Jacobian reads instead of searching again.
-fn chain_cost_into(pts: &[Sample], verts: &[V], radii: &[f64], c: f64, contacts: &mut Vec<Contact>) -> f64 {
-    let caps = capsules(verts, radii);
+fn chain_cost_into(
+    cloud: &Cloud,
+    verts: &[V],
+    radii: &[f64],
+    c: f64,
+    scratch: &mut Nearest,
+    contacts: &mut Vec<Contact>,
+) -> f64 {
+    scratch.search(cloud, verts, radii);
     contacts.clear();
-    pts.iter()
-        .map(|p| {
-            let (link, t, normal, sdf) = nearest_surface(&p.at, &caps);
+    let mut huber_sum = 0.0;
+    let mut ln_sum = 0.0;
+    // The log sigmas are summed as the logs of products of 16 ratios (each at least 1 and,
+    // short of points a million kilometres off, too small for 16 to overflow): one log per
+    // 16 points, not per point.
+    for (chunk, samples) in cloud.samples.chunks(16).enumerate() {
+        let mut product = 1.0;
+        for (j, p) in samples.iter().enumerate() {
+            let (link, t, normal, sdf) = scratch.at(16 * chunk + j, &p.at);
             let sigma = p.sigma(&normal);
             contacts.push(Contact {
                 link,
@@ -360,19 +430,30 @@ fn chain_cost_into(pts: &[Sample], verts: &[V], radii: &[f64], c: f64, contacts:
                 sdf,
                 sigma,
             });
-            huber(sdf / sigma, c).0 + (sigma / p.floor).ln()
-        })
-        .sum()
+            huber_sum += huber(sdf / sigma, c).0;
+            product *= sigma / p.floor;
+        }
+        ln_sum += if product.is_finite() {
+            product.ln()
+        } else {
+            contacts[16 * chunk..]
+                .iter()
+                .zip(samples)
+                .map(|(k, p)| (k.sigma / p.floor).ln())
+                .sum()
+        };
+    }
+    huber_sum + ln_sum
 }
 
 /// `chain_cost_into` without the contacts.
 #[cfg(test)]
-fn chain_cost(pts: &[Sample], verts: &[V], radii: &[f64], c: f64) -> f64 {
-    chain_cost_into(pts, verts, radii, c, &mut Vec::new())
+fn chain_cost(cloud: &Cloud, verts: &[V], radii: &[f64], c: f64) -> f64 {
+    chain_cost_into(cloud, verts, radii, c, &mut Nearest::default(), &mut Vec::new())
 }
 
 /// Levenberg–Marquardt on the vertices and radii, the base held near `base`.
-fn refine(pts: &[Sample], mut verts: Vec<V>, mut radii: Vec<f64>, base: Option<V>, prm: &CapsuleConfig) -> Fit {
+fn refine(pts: &Cloud, mut verts: Vec<V>, mut radii: Vec<f64>, base: Option<V>, prm: &CapsuleConfig) -> Fit {
     let n = radii.len();
     let dim = 3 * (n + 1) + n;
     let c = prm.huber_sigmas;
@@ -387,7 +468,8 @@ fn refine(pts: &[Sample], mut verts: Vec<V>, mut radii: Vec<f64>, base: Option<V
                 .sum::<f64>()
     };
     let (mut near, mut trial) = (Vec::with_capacity(pts.len()), Vec::with_capacity(pts.len()));
-    let mut cost = chain_cost_into(pts, &verts, &radii, c, &mut near);
+    let mut scratch = Nearest::default();
+    let mut cost = chain_cost_into(pts, &verts, &radii, c, &mut scratch, &mut near);
     let mut objective = cost + prior(&verts, &radii);
     let mut mu = 1e-3;
     for _ in 0..prm.iterations {
@@ -454,7 +536,7 @@ fn refine(pts: &[Sample], mut verts: Vec<V>, mut radii: Vec<f64>, base: Option<V
             let nr: Vec<f64> = (0..n)
                 .map(|k| (radii[k] + delta[3 * (n + 1) + k]).clamp(0.003, 0.2))
                 .collect();
-            let nc = chain_cost_into(pts, &nv, &nr, c, &mut trial);
+            let nc = chain_cost_into(pts, &nv, &nr, c, &mut scratch, &mut trial);
             let no = nc + prior(&nv, &nr);
             if no < objective {
                 verts = nv;
@@ -483,6 +565,7 @@ fn refine(pts: &[Sample], mut verts: Vec<V>, mut radii: Vec<f64>, base: Option<V
         let u = axis / len;
         // `near` holds the contacts of the chain as it stands.
         let reach = pts
+            .samples
             .iter()
             .zip(&near)
             .filter(|(_, contact)| contact.link == n - 1)
@@ -490,7 +573,7 @@ fn refine(pts: &[Sample], mut verts: Vec<V>, mut radii: Vec<f64>, base: Option<V
             .fold(f64::NEG_INFINITY, f64::max);
         if reach.is_finite() && reach > 0.0 && reach < len {
             verts[n] = a + u * reach;
-            cost = chain_cost_into(pts, &verts, &radii, c, &mut trial);
+            cost = chain_cost_into(pts, &verts, &radii, c, &mut scratch, &mut trial);
         }
     }
     Fit { verts, radii, cost }
@@ -613,12 +696,13 @@ impl Estimator for CapsuleEstimator {
         }
         // The walk joins stray pieces to the arm too; only points it left unreached (none, as
         // a rule) are left out of the fit.
-        let reached: Vec<Sample> = pts
-            .iter()
-            .zip(&arc)
-            .filter(|(_, a)| a.is_finite())
-            .map(|(p, _)| *p)
-            .collect();
+        let reached = Cloud::new(
+            pts.iter()
+                .zip(&arc)
+                .filter(|(_, a)| a.is_finite())
+                .map(|(p, _)| *p)
+                .collect(),
+        );
         let max_segs = self.max_links as usize;
         let starts = polyline_dp(&curve, max_segs.min(curve.len() - 1));
         let mut fits: Vec<Option<Fit>> = Vec::with_capacity(self.tracks.len());
@@ -822,21 +906,23 @@ mod tests {
 
     /// Points on a tube of radius `r` around `corners`, each of sigma 2 mm whatever its
     /// incidence.
-    fn weighted(corners: &[V], r: f64) -> Vec<Sample> {
-        tube(corners, r)
-            .iter()
-            .map(|p| {
-                let at = V::new(p[0] as f64, p[1] as f64, p[2] as f64);
-                Sample {
-                    at,
-                    range: at.norm(),
-                    axial: 0.002,
-                    grazing: 0.0,
-                    lateral: 0.002,
-                    floor: 0.002,
-                }
-            })
-            .collect()
+    fn weighted(corners: &[V], r: f64) -> Cloud {
+        Cloud::new(
+            tube(corners, r)
+                .iter()
+                .map(|p| {
+                    let at = V::new(p[0] as f64, p[1] as f64, p[2] as f64);
+                    Sample {
+                        at,
+                        range: at.norm(),
+                        axial: 0.002,
+                        grazing: 0.0,
+                        lateral: 0.002,
+                        floor: 0.002,
+                    }
+                })
+                .collect(),
+        )
     }
 
     #[test]
@@ -933,28 +1019,78 @@ mod tests {
             V::new(0.3, 0.1, 2.0),
         ];
         let radii = [0.03, 0.02, 0.04];
-        let caps = capsules(&verts, &radii);
-        for p in [
+        let points = [
             V::new(0.05, 0.0, 1.7),
             V::new(0.2, 0.1, 2.1),
             V::new(0.3, 0.1, 2.0),
             V::new(-0.1, 0.2, 1.4),
-        ] {
-            let (k, t, u, sdf) = nearest_surface(&p, &caps);
+        ];
+        let sample = |at: V| Sample {
+            at,
+            range: at.norm(),
+            axial: 0.0,
+            grazing: 0.0,
+            lateral: 0.0,
+            floor: 0.001,
+        };
+        let cloud = Cloud::new(points.iter().map(|&p| sample(p)).collect());
+        let mut nearest = Nearest::default();
+        nearest.search(&cloud, &verts, &radii);
+        for (i, p) in points.iter().enumerate() {
+            let (k, t, u, sdf) = nearest.at(i, p);
             let sdfs: Vec<f64> = (0..3)
-                .map(|j| seg_closest(&p, &verts[j], &verts[j + 1]).2 - radii[j])
+                .map(|j| seg_closest(p, &verts[j], &verts[j + 1]).2 - radii[j])
                 .collect();
             let best = sdfs.iter().copied().fold(f64::INFINITY, f64::min);
             assert!(
                 (sdf - best).abs() < 1e-12 && (sdfs[k] - best).abs() < 1e-12,
                 "{p:?}: {sdfs:?} against {k} {sdf}"
             );
-            let (t_ref, c, d) = seg_closest(&p, &verts[k], &verts[k + 1]);
+            let (t_ref, c, d) = seg_closest(p, &verts[k], &verts[k + 1]);
             assert!((t - t_ref).abs() < 1e-12, "{t} against {t_ref}");
             // The unit direction out to the point, zero where the point sits on the axis.
             let expected = if d > 1e-12 { (p - c) / d } else { V::zeros() };
             assert!((u - expected).norm() < 1e-9, "{u:?} against {expected:?}");
         }
+    }
+
+    #[test]
+    fn the_cost_pass_sums_each_points_terms() {
+        // 40 points (two whole chunks of 16 and a part) at and around a bent chain, against
+        // a point-by-point sum; the second chunk's points so far off that the product of
+        // their sigma ratios overflows, read by the per-point fallback.
+        let verts = [V::new(0.0, 0.0, 1.5), V::new(0.0, 0.0, 1.9), V::new(0.3, 0.1, 2.0)];
+        let radii = [0.03, 0.02];
+        let mut samples: Vec<Sample> = (0..40)
+            .map(|i| {
+                let f = i as f64 / 40.0;
+                let at = V::new(0.3 * f + 0.04 * (7.0 * f).sin(), 0.05 * (5.0 * f).cos(), 1.5 + 0.5 * f);
+                Sample::new(at, 0.0022, 0.0015, 1.0)
+            })
+            .collect();
+        for (i, s) in samples[16..32].iter_mut().enumerate() {
+            *s = Sample::new(V::new(i as f64, 0.0, 1e12), 0.0022, 0.0015, 1.0);
+        }
+        let caps = capsules(&verts, &radii);
+        let reference: f64 = samples
+            .iter()
+            .map(|p| {
+                let (k, sdf) = caps
+                    .iter()
+                    .enumerate()
+                    .map(|(k, c)| (k, seg_closest(&p.at, &c.a, &(c.a + c.ab)).2 - c.r))
+                    .fold((0, f64::INFINITY), |b, x| if x.1 < b.1 { x } else { b });
+                let (_, closest, d) = seg_closest(&p.at, &caps[k].a, &(caps[k].a + caps[k].ab));
+                let sigma = p.sigma(&((p.at - closest) / d));
+                huber(sdf / sigma, 2.0).0 + (sigma / p.floor).ln()
+            })
+            .sum();
+        let cost = chain_cost(&Cloud::new(samples), &verts, &radii, 2.0);
+        assert!(cost.is_finite(), "{cost}");
+        assert!(
+            (cost - reference).abs() < 1e-9 * reference.abs(),
+            "{cost} against {reference}"
+        );
     }
 
     #[test]
