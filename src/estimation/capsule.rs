@@ -356,7 +356,7 @@ impl Nearest {
             let (a, ab, inv_l2, r) = (cap.a, cap.ab, cap.inv_l2, cap.r);
             for (i, out) in row.iter_mut().enumerate() {
                 let (px, py, pz) = (x[i] - a.x, y[i] - a.y, z[i] - a.z);
-                let t = ((px * ab.x + py * ab.y + pz * ab.z) * inv_l2).max(0.0).min(1.0);
+                let t = ((px * ab.x + py * ab.y + pz * ab.z) * inv_l2).clamp(0.0, 1.0);
                 let (qx, qy, qz) = (px - ab.x * t, py - ab.y * t, pz - ab.z * t);
                 *out = (qx * qx + qy * qy + qz * qz).sqrt() - r;
             }
@@ -378,9 +378,7 @@ impl Nearest {
             return (0, 0.0, V::zeros(), f64::INFINITY);
         };
         let ap = p - cap.a;
-        let t = ((ap.x * cap.ab.x + ap.y * cap.ab.y + ap.z * cap.ab.z) * cap.inv_l2)
-            .max(0.0)
-            .min(1.0);
+        let t = ((ap.x * cap.ab.x + ap.y * cap.ab.y + ap.z * cap.ab.z) * cap.inv_l2).clamp(0.0, 1.0);
         let off = ap - cap.ab * t;
         let d = sdf + cap.r;
         let u = if d > 1e-12 { off / d } else { V::zeros() };
@@ -493,7 +491,8 @@ fn refine(pts: &Cloud, mut verts: Vec<V>, mut radii: Vec<f64>, base: Option<V>, 
                 -1.0 / s,
             ]);
             let (hk, gk) = &mut blocks[contact.link];
-            hk.ger(w, &jac, &jac, 1.0);
+            // Symmetric: the lower triangle alone, mirrored when laid in.
+            hk.syger(w, &jac, &jac, 1.0);
             gk.axpy(w * r, &jac, 1.0);
         }
         let mut h = DMatrix::<f64>::zeros(dim, dim);
@@ -504,7 +503,7 @@ fn refine(pts: &Cloud, mut verts: Vec<V>, mut radii: Vec<f64>, base: Option<V>, 
             for (bi, &i) in idx.iter().enumerate() {
                 g[i] += gk[bi];
                 for (bj, &j) in idx.iter().enumerate() {
-                    h[(i, j)] += hk[(bi, bj)];
+                    h[(i, j)] += hk[(bi.max(bj), bi.min(bj))];
                 }
             }
         }
