@@ -320,11 +320,13 @@ struct Cloud {
 }
 
 impl Cloud {
+    /// `samples`, with their coordinates laid out by axis.
     fn new(samples: Vec<Sample>) -> Self {
         let xyz = std::array::from_fn(|a| samples.iter().map(|s| s.at[a]).collect());
         Self { samples, xyz }
     }
 
+    /// Number of samples.
     fn len(&self) -> usize {
         self.samples.len()
     }
@@ -451,7 +453,7 @@ fn chain_cost(cloud: &Cloud, verts: &[V], radii: &[f64], c: f64) -> f64 {
 }
 
 /// Levenberg–Marquardt on the vertices and radii, the base held near `base`.
-fn refine(pts: &Cloud, mut verts: Vec<V>, mut radii: Vec<f64>, base: Option<V>, prm: &CapsuleConfig) -> Fit {
+fn refine(cloud: &Cloud, mut verts: Vec<V>, mut radii: Vec<f64>, base: Option<V>, prm: &CapsuleConfig) -> Fit {
     let n = radii.len();
     let dim = 3 * (n + 1) + n;
     let c = prm.huber_sigmas;
@@ -465,9 +467,9 @@ fn refine(pts: &Cloud, mut verts: Vec<V>, mut radii: Vec<f64>, base: Option<V>, 
                 .map(|r| 0.5 * RADIUS_WEIGHT * (r - RADIUS_PRIOR_M).powi(2))
                 .sum::<f64>()
     };
-    let (mut near, mut trial) = (Vec::with_capacity(pts.len()), Vec::with_capacity(pts.len()));
+    let (mut near, mut trial) = (Vec::with_capacity(cloud.len()), Vec::with_capacity(cloud.len()));
     let mut scratch = Nearest::default();
-    let mut cost = chain_cost_into(pts, &verts, &radii, c, &mut scratch, &mut near);
+    let mut cost = chain_cost_into(cloud, &verts, &radii, c, &mut scratch, &mut near);
     let mut objective = cost + prior(&verts, &radii);
     let mut mu = 1e-3;
     for _ in 0..prm.iterations {
@@ -535,7 +537,7 @@ fn refine(pts: &Cloud, mut verts: Vec<V>, mut radii: Vec<f64>, base: Option<V>, 
             let nr: Vec<f64> = (0..n)
                 .map(|k| (radii[k] + delta[3 * (n + 1) + k]).clamp(0.003, 0.2))
                 .collect();
-            let nc = chain_cost_into(pts, &nv, &nr, c, &mut scratch, &mut trial);
+            let nc = chain_cost_into(cloud, &nv, &nr, c, &mut scratch, &mut trial);
             let no = nc + prior(&nv, &nr);
             if no < objective {
                 verts = nv;
@@ -563,7 +565,7 @@ fn refine(pts: &Cloud, mut verts: Vec<V>, mut radii: Vec<f64>, base: Option<V>, 
     if len > 1e-9 {
         let u = axis / len;
         // `near` holds the contacts of the chain as it stands.
-        let reach = pts
+        let reach = cloud
             .samples
             .iter()
             .zip(&near)
@@ -572,13 +574,13 @@ fn refine(pts: &Cloud, mut verts: Vec<V>, mut radii: Vec<f64>, base: Option<V>, 
             .fold(f64::NEG_INFINITY, f64::max);
         if reach.is_finite() && reach > 0.0 && reach < len {
             verts[n] = a + u * reach;
-            cost = chain_cost_into(pts, &verts, &radii, c, &mut scratch, &mut trial);
+            cost = chain_cost_into(cloud, &verts, &radii, c, &mut scratch, &mut trial);
         }
     }
     Fit { verts, radii, cost }
 }
 
-/// Optimal polylines with 1..=max_segs segments through `pts` (in order), vertices on
+/// Optimal polylines with 1..=max_segs segments through `cloud` (in order), vertices on
 /// points, first and last fixed: for each count the vertices (as indices).
 fn polyline_dp(pts: &[V], max_segs: usize) -> Vec<Option<Vec<usize>>> {
     let m = pts.len();
