@@ -580,7 +580,7 @@ fn refine(cloud: &Cloud, mut verts: Vec<V>, mut radii: Vec<f64>, base: Option<V>
     Fit { verts, radii, cost }
 }
 
-/// Optimal polylines with 1..=max_segs segments through `cloud` (in order), vertices on
+/// Optimal polylines with 1..=max_segs segments through `pts` (in order), vertices on
 /// points, first and last fixed: for each count the vertices (as indices).
 fn polyline_dp(pts: &[V], max_segs: usize) -> Vec<Option<Vec<usize>>> {
     let m = pts.len();
