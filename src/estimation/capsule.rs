@@ -293,22 +293,19 @@ struct Capsule {
     r: f64,
 }
 
-/// The chain's capsules, computed once per cost pass rather than once per point.
-fn capsules(verts: &[V], radii: &[f64]) -> Vec<Capsule> {
-    radii
-        .iter()
-        .enumerate()
-        .map(|(k, &r)| {
-            let ab = verts[k + 1] - verts[k];
-            let l2 = ab.norm_squared();
-            Capsule {
-                a: verts[k],
-                ab,
-                inv_l2: if l2 > 1e-18 { 1.0 / l2 } else { 0.0 },
-                r,
-            }
-        })
-        .collect()
+/// The chain's capsules, computed once per cost pass rather than once per point (into the
+/// pass's kept buffer, so no allocation either).
+fn capsules<'a>(verts: &'a [V], radii: &'a [f64]) -> impl Iterator<Item = Capsule> + 'a {
+    radii.iter().enumerate().map(|(k, &r)| {
+        let ab = verts[k + 1] - verts[k];
+        let l2 = ab.norm_squared();
+        Capsule {
+            a: verts[k],
+            ab,
+            inv_l2: if l2 > 1e-18 { 1.0 / l2 } else { 0.0 },
+            r,
+        }
+    })
 }
 
 /// A frame's samples, their coordinates also laid out one array per axis: the nearest-capsule
@@ -1072,7 +1069,7 @@ mod tests {
         for (i, s) in samples[16..32].iter_mut().enumerate() {
             *s = Sample::new(V::new(i as f64, 0.0, 1e12), 0.0022, 0.0015, 1.0);
         }
-        let caps = capsules(&verts, &radii);
+        let caps: Vec<Capsule> = capsules(&verts, &radii).collect();
         let reference: f64 = samples
             .iter()
             .map(|p| {
