@@ -902,23 +902,25 @@ mod tests {
         assert!(three.contains(&10), "{three:?}");
     }
 
+    /// A sample whose depth and lateral sigmas and floor are all `sigma`, at no grazing.
+    fn fixed(at: V, sigma: f64) -> Sample {
+        Sample {
+            at,
+            range: at.norm(),
+            axial: sigma,
+            grazing: 0.0,
+            lateral: sigma,
+            floor: sigma,
+        }
+    }
+
     /// Points on a tube of radius `r` around `corners`, each of sigma 2 mm whatever its
     /// incidence.
     fn weighted(corners: &[V], r: f64) -> Cloud {
         Cloud::new(
             tube(corners, r)
                 .iter()
-                .map(|p| {
-                    let at = V::new(p[0] as f64, p[1] as f64, p[2] as f64);
-                    Sample {
-                        at,
-                        range: at.norm(),
-                        axial: 0.002,
-                        grazing: 0.0,
-                        lateral: 0.002,
-                        floor: 0.002,
-                    }
-                })
+                .map(|p| fixed(V::new(p[0] as f64, p[1] as f64, p[2] as f64), 0.002))
                 .collect(),
         )
     }
@@ -1023,15 +1025,8 @@ mod tests {
             V::new(0.3, 0.1, 2.0),
             V::new(-0.1, 0.2, 1.4),
         ];
-        let sample = |at: V| Sample {
-            at,
-            range: at.norm(),
-            axial: 0.0,
-            grazing: 0.0,
-            lateral: 0.0,
-            floor: 0.001,
-        };
-        let cloud = Cloud::new(points.iter().map(|&p| sample(p)).collect());
+        // The sigmas play no part in the search.
+        let cloud = Cloud::new(points.iter().map(|&p| fixed(p, 0.002)).collect());
         let mut nearest = Nearest::default();
         nearest.search(&cloud, &verts, &radii);
         for (i, p) in points.iter().enumerate() {
