@@ -577,6 +577,29 @@ fn refine(cloud: &Cloud, mut verts: Vec<V>, mut radii: Vec<f64>, base: Option<V>
     Fit { verts, radii, cost }
 }
 
+/// `fit`'s chain with one joint taken out (its two links joined, their radii averaged):
+/// of its joints, the one whose loss raises the data cost least. None for a single link.
+fn merged(
+    cloud: &Cloud,
+    fit: &Fit,
+    c: f64,
+    scratch: &mut Nearest,
+    contacts: &mut Vec<Contact>,
+) -> Option<(Vec<V>, Vec<f64>)> {
+    (1..fit.radii.len())
+        .map(|j| {
+            let mut verts = fit.verts.clone();
+            verts.remove(j);
+            let mut radii = fit.radii.clone();
+            radii[j - 1] = 0.5 * (radii[j - 1] + radii[j]);
+            radii.remove(j);
+            let cost = chain_cost_into(cloud, &verts, &radii, c, scratch, contacts);
+            (cost, verts, radii)
+        })
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .map(|(_, verts, radii)| (verts, radii))
+}
+
 /// Optimal polylines with 1..=max_segs segments through `pts` (in order), vertices on
 /// points, first and last fixed: for each count the vertices (as indices).
 fn polyline_dp(pts: &[V], max_segs: usize) -> Vec<Option<Vec<usize>>> {
@@ -703,19 +726,29 @@ impl Estimator for CapsuleEstimator {
         );
         let max_segs = self.max_links as usize;
         let starts = polyline_dp(&curve, max_segs.min(curve.len() - 1));
-        let mut fits: Vec<Option<Fit>> = Vec::with_capacity(self.tracks.len());
-        for (i, track) in self.tracks.iter().enumerate() {
+        // From the most links down: each count also starts from the next larger count's
+        // chain less the joint it needs least, so that a shape the larger count found is
+        // not lost to the smaller count's search.
+        let mut fits: Vec<Option<Fit>> = vec![None; self.tracks.len()];
+        let (mut scratch, mut contacts) = (Nearest::default(), Vec::new());
+        for (i, track) in self.tracks.iter().enumerate().rev() {
             let n = self.min_links as usize + i;
             let mut starts_n: Vec<Fit> = Vec::new();
-            if let Some(Some(idx)) = starts.get(n) {
+            let above = fits.get(i + 1).and_then(Option::as_ref);
+            if let Some(Some(idx)) = starts.get(n).filter(|_| above.is_none() || track.last.is_none()) {
                 let verts: Vec<V> = idx.iter().map(|&j| curve[j]).collect();
                 starts_n.push(refine(&reached, verts, vec![RADIUS_PRIOR_M; n], base, prm));
             }
             if let Some(last) = &track.last {
                 starts_n.push(refine(&reached, last.verts.clone(), last.radii.clone(), base, prm));
             }
+            if let Some((verts, radii)) =
+                above.and_then(|f| merged(&reached, f, prm.huber_sigmas, &mut scratch, &mut contacts))
+            {
+                starts_n.push(refine(&reached, verts, radii, base, prm));
+            }
             // None: too few centre-curve points for this many links.
-            fits.push(starts_n.into_iter().min_by(|a, b| a.cost.total_cmp(&b.cost)));
+            fits[i] = starts_n.into_iter().min_by(|a, b| a.cost.total_cmp(&b.cost));
         }
         // A frame the fewest links cannot be fitted to says nothing.
         let Some(mut below) = fits.first().and_then(|f| f.as_ref()).map(|f| f.cost) else {
@@ -947,6 +980,33 @@ mod tests {
         for r in &fit.radii {
             assert!((r - 0.02).abs() < 0.002, "{:?}", fit.radii);
         }
+    }
+
+    #[test]
+    fn a_merge_takes_out_the_joint_the_chain_needs_least() {
+        // An L of two links fitted by three: the extra joint sits on the straight first leg.
+        let truth = [V::new(0.0, 0.0, 0.0), V::new(0.0, 0.0, 0.4), V::new(0.3, 0.0, 0.4)];
+        let pts = weighted(&truth, 0.03);
+        let three = Fit {
+            verts: vec![truth[0], V::new(0.0, 0.0, 0.2), truth[1], truth[2]],
+            radii: vec![0.02, 0.04, 0.03],
+            cost: 0.0,
+        };
+        let (mut scratch, mut contacts) = (Nearest::default(), Vec::new());
+        let Some((verts, radii)) = merged(&pts, &three, 2.0, &mut scratch, &mut contacts) else {
+            panic!("no merge of three links")
+        };
+        assert_eq!(verts, truth.to_vec());
+        // The joined links' radii averaged, the other kept.
+        assert_eq!(radii.len(), 2);
+        assert!((radii[0] - 0.03).abs() < 1e-12 && radii[1] == 0.03, "{radii:?}");
+        // A single link has no joint to take out.
+        let one = Fit {
+            verts: vec![truth[0], truth[1]],
+            radii: vec![0.03],
+            cost: 0.0,
+        };
+        assert!(merged(&pts, &one, 2.0, &mut scratch, &mut contacts).is_none());
     }
 
     #[test]
