@@ -31,6 +31,12 @@ const LENGTH_HISTORY: usize = 300;
 const MAX_CURVE_BINS: usize = 2000;
 /// Least sigma reported for a link length, metres.
 const MIN_LENGTH_SIGMA_M: f64 = 0.001;
+/// A chain longer than the walk's reach plus this is held back by a stiff prior, metres: it
+/// follows the arm's surface from the base, so it cannot be much longer than that path, and
+/// nothing else stops links parked where no point is from folding out metres away.
+const REACH_SLACK_M: f64 = 0.1;
+/// The weight of that prior (per squared metre past the bound).
+const REACH_WEIGHT: f64 = 1.0 / (0.01 * 0.01);
 /// Levenberg–Marquardt stops after a step that lowers the objective by less than this,
 /// nats (a frame's cost is a few hundred; counts are told apart by several).
 const CONVERGED_NATS: f64 = 0.01;
@@ -449,8 +455,21 @@ fn chain_cost(cloud: &Cloud, verts: &[V], radii: &[f64], c: f64) -> f64 {
     chain_cost_into(cloud, verts, radii, c, &mut Nearest::default(), &mut Vec::new())
 }
 
-/// Levenberg–Marquardt on the vertices and radii, the base held near `base`.
-fn refine(cloud: &Cloud, mut verts: Vec<V>, mut radii: Vec<f64>, base: Option<V>, prm: &CapsuleConfig) -> Fit {
+/// The chain's summed link lengths.
+fn chain_length(verts: &[V]) -> f64 {
+    verts.windows(2).map(|w| (w[1] - w[0]).norm()).sum()
+}
+
+/// Levenberg–Marquardt on the vertices and radii, the base held near `base` and the chain's
+/// length within `reach`.
+fn refine(
+    cloud: &Cloud,
+    mut verts: Vec<V>,
+    mut radii: Vec<f64>,
+    base: Option<V>,
+    reach: f64,
+    prm: &CapsuleConfig,
+) -> Fit {
     let n = radii.len();
     let dim = 3 * (n + 1) + n;
     let c = prm.huber_sigmas;
@@ -458,7 +477,9 @@ fn refine(cloud: &Cloud, mut verts: Vec<V>, mut radii: Vec<f64>, base: Option<V>
     // reads the data's part alone.
     let prior = |verts: &[V], radii: &[f64]| {
         let on_base = base.map_or(0.0, |b| 0.5 * BASE_WEIGHT * (verts[0] - b).norm_squared());
+        let over = (chain_length(verts) - reach).max(0.0);
         on_base
+            + 0.5 * REACH_WEIGHT * over * over
             + radii
                 .iter()
                 .map(|r| 0.5 * RADIUS_WEIGHT * (r - RADIUS_PRIOR_M).powi(2))
@@ -511,6 +532,23 @@ fn refine(cloud: &Cloud, mut verts: Vec<V>, mut radii: Vec<f64>, base: Option<V>
                 g[a] += BASE_WEIGHT * off;
                 h[(a, a)] += BASE_WEIGHT;
             }
+        }
+        let over = chain_length(&verts) - reach;
+        if over > 0.0 {
+            // d(length)/d(vertices): each link pulls its far end out along it.
+            let mut jac = DVector::<f64>::zeros(dim);
+            for k in 0..n {
+                let d = verts[k + 1] - verts[k];
+                let l = d.norm();
+                if l > 1e-12 {
+                    for a in 0..3 {
+                        jac[3 * (k + 1) + a] += d[a] / l;
+                        jac[3 * k + a] -= d[a] / l;
+                    }
+                }
+            }
+            g.axpy(REACH_WEIGHT * over, &jac, 1.0);
+            h.ger(REACH_WEIGHT, &jac, &jac, 1.0);
         }
         for (k, rk) in radii.iter().enumerate() {
             let i = 3 * (n + 1) + k;
@@ -697,6 +735,7 @@ impl Estimator for CapsuleEstimator {
             .collect();
         // Centre curve along the walk, for the fresh start.
         let arc_max = arc.iter().copied().filter(|a| a.is_finite()).fold(0.0, f64::max);
+        let reach = arc_max + REACH_SLACK_M;
         // A stray far point must not size the curve: bins past MAX_CURVE_BINS share the last.
         let nb = ((arc_max / prm.bin_m) as usize).saturating_add(1).min(MAX_CURVE_BINS);
         let mut sums = vec![(V::zeros(), 0usize); nb];
@@ -737,15 +776,22 @@ impl Estimator for CapsuleEstimator {
             let above = fits.get(i + 1).and_then(Option::as_ref);
             if let Some(Some(idx)) = starts.get(n).filter(|_| above.is_none() || track.last.is_none()) {
                 let verts: Vec<V> = idx.iter().map(|&j| curve[j]).collect();
-                starts_n.push(refine(&reached, verts, vec![RADIUS_PRIOR_M; n], base, prm));
+                starts_n.push(refine(&reached, verts, vec![RADIUS_PRIOR_M; n], base, reach, prm));
             }
             if let Some(last) = &track.last {
-                starts_n.push(refine(&reached, last.verts.clone(), last.radii.clone(), base, prm));
+                starts_n.push(refine(
+                    &reached,
+                    last.verts.clone(),
+                    last.radii.clone(),
+                    base,
+                    reach,
+                    prm,
+                ));
             }
             if let Some((verts, radii)) =
                 above.and_then(|f| merged(&reached, f, prm.huber_sigmas, &mut scratch, &mut contacts))
             {
-                starts_n.push(refine(&reached, verts, radii, base, prm));
+                starts_n.push(refine(&reached, verts, radii, base, reach, prm));
             }
             // None: too few centre-curve points for this many links.
             fits[i] = starts_n.into_iter().min_by(|a, b| a.cost.total_cmp(&b.cost));
@@ -972,7 +1018,7 @@ mod tests {
             V::new(0.27, 0.02, 0.63),
         ];
         let before = chain_cost(&pts, &start, &[0.03, 0.03], cfg.huber_sigmas);
-        let fit = refine(&pts, start, vec![0.03, 0.03], Some(truth[0]), &cfg);
+        let fit = refine(&pts, start, vec![0.03, 0.03], Some(truth[0]), f64::INFINITY, &cfg);
         assert!(fit.cost < 0.01 * before, "{} against {before}", fit.cost);
         for (v, t) in fit.verts.iter().zip(&truth) {
             assert!((v - t).norm() < 0.005, "{:?} against {truth:?}", fit.verts);
@@ -1010,13 +1056,30 @@ mod tests {
     }
 
     #[test]
+    fn a_chain_is_held_within_its_reach() {
+        // Two links on the points, a third folded out 2 m and back where no point is: the
+        // data cost cannot tell, the reach prior pulls the fold in.
+        let truth = [V::new(0.0, 0.0, 0.0), V::new(0.0, 0.0, 0.4), V::new(0.3, 0.0, 0.4)];
+        let pts = weighted(&truth, 0.03);
+        let cfg = CapsuleConfig {
+            iterations: 30,
+            ..CapsuleConfig::default()
+        };
+        let start = vec![truth[0], truth[1], V::new(0.0, 2.0, 0.4), truth[1], truth[2]];
+        let free = refine(&pts, start.clone(), vec![0.03; 4], Some(truth[0]), f64::INFINITY, &cfg);
+        assert!(chain_length(&free.verts) > 2.0, "{:?}", free.verts);
+        let held = refine(&pts, start, vec![0.03; 4], Some(truth[0]), 0.8, &cfg);
+        assert!(chain_length(&held.verts) < 0.85, "{:?}", held.verts);
+    }
+
+    #[test]
     fn a_tip_past_the_last_points_is_pulled_back_to_them() {
         let truth = [V::new(0.0, 0.0, 0.0), V::new(0.0, 0.0, 0.4), V::new(0.3, 0.0, 0.4)];
         let pts = weighted(&truth, 0.03);
         let cfg = CapsuleConfig::default();
         // The last link twice as long as the points reach: no point pulls it back.
         let start = vec![truth[0], truth[1], V::new(0.6, 0.0, 0.4)];
-        let fit = refine(&pts, start, vec![0.03, 0.03], Some(truth[0]), &cfg);
+        let fit = refine(&pts, start, vec![0.03, 0.03], Some(truth[0]), f64::INFINITY, &cfg);
         assert!((fit.verts[2] - truth[2]).norm() < 0.01, "{:?}", fit.verts);
     }
 
