@@ -882,9 +882,9 @@ mod tests {
             ("spill_dip = 0.2", "spill_dip = -0.2", "geometric.spill_dip"),
             ("bin_m = 0.01", "bin_m = 1e-9", "geometric.bin_m"),
             ("smooth_m = 0.02", "smooth_m = 1e30", "geometric.smooth_m"),
-            ("joint_penalty = 8.0", "joint_penalty = 0.0", "capsule.joint_penalty"),
+            ("joint_penalty = 6.0", "joint_penalty = 0.0", "capsule.joint_penalty"),
             (
-                "frame_floor_nats = 20.0",
+                "frame_floor_nats = 30.0",
                 "frame_floor_nats = -1.0",
                 "capsule.frame_floor_nats",
             ),
@@ -894,7 +894,7 @@ mod tests {
                 "capsule.lateral_sigma_rad",
             ),
             ("huber_sigmas = 2.0", "huber_sigmas = nan", "capsule.huber_sigmas"),
-            ("temperature = 25.0", "temperature = 0.0", "capsule.temperature"),
+            ("temperature = 20.0", "temperature = 0.0", "capsule.temperature"),
             (
                 "failure_share = 0.2\n",
                 "failure_share = 1.0\n",
