@@ -765,9 +765,10 @@ impl Estimator for CapsuleEstimator {
         );
         let max_segs = self.max_links as usize;
         let starts = polyline_dp(&curve, max_segs.min(curve.len() - 1));
-        // From the most links down: each count also starts from the next larger count's
-        // chain less the joint it needs least, so that a shape the larger count found is
-        // not lost to the smaller count's search.
+        // From the most links down: each count starts from its last chain and from the next
+        // larger count's less the joint it needs least, so that a shape the larger count
+        // found is not lost to the smaller count's search; the polyline start only where
+        // one of those two is missing (the most links; the first frame).
         let mut fits: Vec<Option<Fit>> = vec![None; self.tracks.len()];
         let (mut scratch, mut contacts) = (Nearest::default(), Vec::new());
         for (i, track) in self.tracks.iter().enumerate().rev() {
