@@ -455,9 +455,14 @@ fn chain_cost(cloud: &Cloud, verts: &[V], radii: &[f64], c: f64) -> f64 {
     chain_cost_into(cloud, verts, radii, c, &mut Nearest::default(), &mut Vec::new())
 }
 
+/// The chain's link lengths, base to tip.
+fn link_lengths(verts: &[V]) -> impl Iterator<Item = f64> + '_ {
+    verts.windows(2).map(|w| (w[1] - w[0]).norm())
+}
+
 /// The chain's summed link lengths.
 fn chain_length(verts: &[V]) -> f64 {
-    verts.windows(2).map(|w| (w[1] - w[0]).norm()).sum()
+    link_lengths(verts).sum()
 }
 
 /// Levenberg–Marquardt on the vertices and radii, the base held near `base` and the chain's
@@ -600,15 +605,15 @@ fn refine(
     if len > 1e-9 {
         let u = axis / len;
         // `near` holds the contacts of the chain as it stands.
-        let reach = cloud
+        let farthest = cloud
             .samples
             .iter()
             .zip(&near)
             .filter(|(_, contact)| contact.link == n - 1)
             .map(|(p, _)| (p.at - a).dot(&u))
             .fold(f64::NEG_INFINITY, f64::max);
-        if reach.is_finite() && reach > 0.0 && reach < len {
-            verts[n] = a + u * reach;
+        if farthest.is_finite() && farthest > 0.0 && farthest < len {
+            verts[n] = a + u * farthest;
             cost = chain_cost_into(cloud, &verts, &radii, c, &mut scratch, &mut trial);
         }
     }
@@ -814,7 +819,7 @@ impl Estimator for CapsuleEstimator {
             costs.push(best.cost);
             if tracing::enabled!(tracing::Level::TRACE) {
                 let f = |v: &mut dyn Iterator<Item = f64>| v.map(|x| format!("{x:.4}")).collect::<Vec<_>>().join(" ");
-                let lengths = f(&mut best.verts.windows(2).map(|w| (w[1] - w[0]).norm()));
+                let lengths = f(&mut link_lengths(&best.verts));
                 let radii = f(&mut best.radii.iter().copied());
                 tracing::trace!(
                     "capsule fit {} cost {:.1} lengths {lengths} radii {radii}",
@@ -825,9 +830,7 @@ impl Estimator for CapsuleEstimator {
             if track.lengths.len() == LENGTH_HISTORY {
                 track.lengths.pop_front();
             }
-            track
-                .lengths
-                .push_back(best.verts.windows(2).map(|w| (w[1] - w[0]).norm()).collect());
+            track.lengths.push_back(link_lengths(&best.verts).collect());
             note_joints(&mut track.joints, &best.verts, frame.index as u32);
             track.last = Some(best);
         }
