@@ -900,7 +900,7 @@ mod tests {
                 "failure_share = 1.0\n",
                 "capsule.failure_share",
             ),
-            ("max_points = 400", "max_points = 4", "capsule: max_points"),
+            ("max_points = 800", "max_points = 4", "capsule: max_points"),
         ] {
             assert!(DEFAULT_TOML.contains(from), "{from}");
             let e = Config::from_toml_str(&DEFAULT_TOML.replace(from, to))
