@@ -462,12 +462,13 @@ impl EstimateBench {
 
 /// Times the estimator spec `estimators` (as `morph eval --estimators` takes one; learned
 /// parts load from `models`, else `models/`) and the belief over `frames` frames of seeded
-/// sequences (`sequence_frames` frames each, paper motion, the embedded default
-/// configuration), the first `settle_frames` of each sequence watched but not timed: past
+/// sequences (`sequence_frames` frames each, paper motion, drawn and estimated under
+/// `cfg`), the first `settle_frames` of each sequence watched but not timed: past
 /// `geometric.history_frames` that times a long watch, whose kept fits no longer grow.
 /// Rendering and the k-means skeleton the learned parts read (perception's work) are not
 /// timed.
 pub fn run_estimate(
+    cfg: &Config,
     frames: usize,
     [sequence_frames, settle_frames]: [usize; 2],
     estimators: &str,
@@ -481,9 +482,8 @@ pub fn run_estimate(
             "bench estimate: {sequence_frames} frames a sequence leave none to time after {settle_frames} settling"
         )));
     }
-    let cfg = Config::default();
     let [lo, hi] = cfg.chain.link_count;
-    let spec = crate::eval::estimator_specs(&[estimators.to_string()], models, &cfg)?
+    let spec = crate::eval::estimator_specs(&[estimators.to_string()], models, cfg)?
         .pop()
         .ok_or_else(|| Error::Config(format!("no estimator in {estimators:?}")))?;
     let (mut frame_ms, mut fuse_us) = (Vec::with_capacity(frames), Vec::with_capacity(frames));

@@ -623,7 +623,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
             settle_frames,
         }) => {
             let spec = estimators.unwrap_or_else(|| morph::eval::DEFAULT_ESTIMATOR.to_string());
-            let bench = morph::bench::run_estimate(frames, [sequence_frames, settle_frames], &spec, models.as_deref())?;
+            let bench =
+                morph::bench::run_estimate(&cfg, frames, [sequence_frames, settle_frames], &spec, models.as_deref())?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&bench)?);
             } else {
