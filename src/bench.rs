@@ -492,11 +492,11 @@ pub fn run_estimate(
     let mut seed = 0u64;
     let mut skeletoniser = Skeletoniser::new(cfg.skeleton.clone());
     while frame_ms.len() < frames {
-        let setup = SequenceSetup::draw(&cfg, seed, None, MotionKind::Paper)?;
+        let setup = SequenceSetup::draw(cfg, seed, None, MotionKind::Paper)?;
         let support = crate::eval::support_plane(&setup.camera);
         let base = crate::eval::base_in_camera(&setup);
         let mut renderer = Renderer::new(setup.camera.intrinsics);
-        let mut sim = SequenceSim::new(&cfg, setup, seed);
+        let mut sim = SequenceSim::new(cfg, setup, seed);
         let mut parts: Vec<_> = spec.parts.iter().map(|(w, f)| (*w, f())).collect();
         let mut belief = Belief::uniform(1, lo as u32, hi as u32);
         skeletoniser.reset();
