@@ -226,7 +226,8 @@ fn as_version_1(v: &mut ciborium::Value) {
 #[test]
 fn the_estimate_bench_times_the_spec_it_is_given_and_names_a_bad_one() {
     // Structure only: timings are for `morph bench estimate`, never asserted in a test.
-    let b = morph::bench::run_estimate(&Config::default(), 30, [100, 0], "geometric", None).unwrap();
+    let cfg = Config::default();
+    let b = morph::bench::run_estimate(&cfg, 30, [100, 0], "geometric", None).unwrap();
     assert_eq!((b.estimators.as_str(), b.frames, b.sequences), ("geometric", 30, 1));
     assert!(b.points_mean > 100.0, "{b:?}");
     assert!(b.frame_ms_median.is_finite() && b.frame_ms_median > 0.0, "{b:?}");
@@ -242,8 +243,7 @@ fn the_estimate_bench_times_the_spec_it_is_given_and_names_a_bad_one() {
     );
     // A fused spec with a weight, one part reading the k-means skeleton the bench makes.
     // Sequences of 6 frames, the first 2 untimed: 10 frames time three of them (4, 4 and 2).
-    let fused =
-        morph::bench::run_estimate(&Config::default(), 10, [6, 2], "geometric^0.5+skeleton-span", None).unwrap();
+    let fused = morph::bench::run_estimate(&cfg, 10, [6, 2], "geometric^0.5+skeleton-span", None).unwrap();
     assert_eq!(fused.estimators, "geometric^0.5+skeleton-span");
     assert_eq!((fused.sequence_frames, fused.settle_frames, fused.sequences), (6, 2, 3));
     assert!(
@@ -251,17 +251,17 @@ fn the_estimate_bench_times_the_spec_it_is_given_and_names_a_bad_one() {
         "{fused:?}"
     );
     // Settling that leaves nothing to time is refused, by name.
-    let err = morph::bench::run_estimate(&Config::default(), 10, [4, 4], "geometric", None)
+    let err = morph::bench::run_estimate(&cfg, 10, [4, 4], "geometric", None)
         .unwrap_err()
         .to_string();
     assert!(err.contains("settling"), "{err}");
-    let err = morph::bench::run_estimate(&Config::default(), 5, [100, 0], "geometric+nonsense", None)
+    let err = morph::bench::run_estimate(&cfg, 5, [100, 0], "geometric+nonsense", None)
         .unwrap_err()
         .to_string();
     assert!(err.contains("nonsense"), "{err}");
     // The arms are drawn under the configuration given (`morph bench estimate --config`):
     // links twice as thick show more points than the same seeds' default ones.
-    let mut thick = Config::default();
+    let mut thick = cfg.clone();
     thick.chain.link_radius_m = [0.04, 0.08];
     let t = morph::bench::run_estimate(&thick, 30, [100, 0], "geometric", None).unwrap();
     assert!(
