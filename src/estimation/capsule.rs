@@ -84,6 +84,10 @@ pub struct CapsuleEstimator {
     tracks: Vec<Track>,
     /// Where the arm met the support plane: the base is the contact that stays.
     contacts: Contacts,
+    /// Cost-pass buffers kept across frames (sized once, not allocated and filled per fit):
+    /// the two a fit swaps between, and the merge search's.
+    fit_scratch: [Nearest; 2],
+    merge_scratch: Nearest,
 }
 
 impl CapsuleEstimator {
@@ -100,6 +104,8 @@ impl CapsuleEstimator {
             frames: 0,
             tracks: vec![Track::default(); (max_links - min_links + 1) as usize],
             contacts: Contacts::default(),
+            fit_scratch: Default::default(),
+            merge_scratch: Nearest::default(),
         }
     }
 }
@@ -147,8 +153,9 @@ impl Sample {
     }
 
     /// Sigma of the point's distance along the surface normal `normal` (unit; zero when the
-    /// point lies on a link's axis, read as head-on).
-    #[inline]
+    /// point lies on a link's axis, read as head-on). The cost pass computes it down whole
+    /// arrays (`Nearest::score`); this per-point form is the reference the tests hold it to.
+    #[cfg(test)]
     fn sigma(&self, normal: &V) -> f64 {
         let facing = self.range > 1e-12 && normal.norm_squared() > 0.5;
         let cos = if facing {
@@ -314,19 +321,34 @@ fn capsules<'a>(verts: &'a [V], radii: &'a [f64]) -> impl Iterator<Item = Capsul
     })
 }
 
-/// A frame's samples, their coordinates also laid out one array per axis: the nearest-capsule
-/// pass runs down whole arrays, which the compiler vectorises, rather than point by point.
+/// A frame's samples, their coordinates and noise terms also laid out one array each: the
+/// cost pass runs down whole arrays, which the compiler vectorises, rather than point by
+/// point.
 #[derive(Debug, Clone, Default)]
 struct Cloud {
     samples: Vec<Sample>,
     xyz: [Vec<f64>; 3],
+    range: Vec<f64>,
+    axial: Vec<f64>,
+    grazing: Vec<f64>,
+    lateral: Vec<f64>,
+    floor: Vec<f64>,
 }
 
 impl Cloud {
-    /// `samples`, with their coordinates laid out by axis.
+    /// `samples`, with their coordinates and noise terms laid out by field.
     fn new(samples: Vec<Sample>) -> Self {
         let xyz = std::array::from_fn(|a| samples.iter().map(|s| s.at[a]).collect());
-        Self { samples, xyz }
+        let field = |f: fn(&Sample) -> f64| samples.iter().map(f).collect();
+        Self {
+            xyz,
+            range: field(|s| s.range),
+            axial: field(|s| s.axial),
+            grazing: field(|s| s.grazing),
+            lateral: field(|s| s.lateral),
+            floor: field(|s| s.floor),
+            samples,
+        }
     }
 
     /// Number of samples.
@@ -335,59 +357,131 @@ impl Cloud {
     }
 }
 
-/// Every point's signed distance from every capsule's surface, one row of points per
-/// capsule: the rows are straight arithmetic down whole arrays, which the compiler
-/// vectorises, and the nearest capsule is then read once per point. Scratch for one cost
-/// pass, kept to spare the allocations.
+/// Each point's nearest capsule (the first of equals), found capsule by capsule down whole
+/// arrays of points: the parameter of the closest point on its axis, the offset from there
+/// out to the point, its length and the signed distance; then each point's unit normal,
+/// sigma and Huber cost, also down whole arrays. Scratch for one cost pass, kept to spare
+/// the allocations.
 #[derive(Debug, Clone, Default)]
 struct Nearest {
     caps: Vec<Capsule>,
+    link: Vec<usize>,
+    t: Vec<f64>,
+    off: [Vec<f64>; 3],
+    dist: Vec<f64>,
     sdf: Vec<f64>,
-    points: usize,
+    normal: [Vec<f64>; 3],
+    sigma: Vec<f64>,
+    cost: Vec<f64>,
 }
 
 impl Nearest {
-    /// Measures each point's signed distance from each capsule of the chain.
+    /// Finds each point's nearest capsule of the chain.
+    #[inline(always)]
     fn search(&mut self, cloud: &Cloud, verts: &[V], radii: &[f64]) {
         let m = cloud.len();
         self.caps.clear();
         self.caps.extend(capsules(verts, radii));
-        self.points = m;
-        self.sdf.clear();
-        self.sdf.resize(m * self.caps.len(), 0.0);
+        // Sized, not filled: the first capsule's row writes every entry.
+        self.link.resize(m, 0);
+        for v in [&mut self.t, &mut self.dist, &mut self.sdf]
+            .into_iter()
+            .chain(&mut self.off)
+        {
+            v.resize(m, 0.0);
+        }
         let [x, y, z] = &cloud.xyz;
         let (x, y, z) = (&x[..m], &y[..m], &z[..m]);
-        for (cap, row) in self.caps.iter().zip(self.sdf.chunks_exact_mut(m.max(1))) {
+        let [ox, oy, oz] = &mut self.off;
+        let (ox, oy, oz) = (&mut ox[..m], &mut oy[..m], &mut oz[..m]);
+        let (link, tt, dist, best) = (
+            &mut self.link[..m],
+            &mut self.t[..m],
+            &mut self.dist[..m],
+            &mut self.sdf[..m],
+        );
+        for (k, cap) in self.caps.iter().enumerate() {
             let (a, ab, inv_l2, r) = (cap.a, cap.ab, cap.inv_l2, cap.r);
-            for (i, out) in row.iter_mut().enumerate() {
+            for i in 0..m {
                 let (px, py, pz) = (x[i] - a.x, y[i] - a.y, z[i] - a.z);
                 let t = ((px * ab.x + py * ab.y + pz * ab.z) * inv_l2).clamp(0.0, 1.0);
                 let (qx, qy, qz) = (px - ab.x * t, py - ab.y * t, pz - ab.z * t);
-                *out = (qx * qx + qy * qy + qz * qz).sqrt() - r;
+                let sdf = (qx * qx + qy * qy + qz * qz).sqrt() - r;
+                // Every array written either way (selects, not branches): the loop vectorises.
+                let take = k == 0 || sdf < best[i];
+                link[i] = if take { k } else { link[i] };
+                tt[i] = if take { t } else { tt[i] };
+                ox[i] = if take { qx } else { ox[i] };
+                oy[i] = if take { qy } else { oy[i] };
+                oz[i] = if take { qz } else { oz[i] };
+                dist[i] = if take { sdf + r } else { dist[i] };
+                best[i] = if take { sdf } else { best[i] };
             }
         }
     }
 
-    /// Point `i` (at `p`)'s nearest capsule (the first of equals), the parameter of the
-    /// closest point on its axis, the unit direction from there out to the point (zero on
-    /// the axis) and the signed distance.
-    #[inline]
-    fn at(&self, i: usize, p: &V) -> (usize, f64, V, f64) {
-        let (mut k, mut sdf) = (0, f64::INFINITY);
-        for (j, row) in self.sdf.chunks_exact(self.points.max(1)).enumerate() {
-            if row[i] < sdf {
-                (k, sdf) = (j, row[i]);
-            }
+    /// Each point's unit normal (zero on the axis), its sigma along it (`Sample::sigma`, the
+    /// same arithmetic down arrays) and its Huber cost in that sigma, from the last search.
+    #[inline(always)]
+    fn score(&mut self, cloud: &Cloud, c: f64) {
+        let m = cloud.len();
+        // Sized, not filled: the loop writes every entry.
+        for v in [&mut self.sigma, &mut self.cost].into_iter().chain(&mut self.normal) {
+            v.resize(m, 0.0);
         }
-        let Some(cap) = self.caps.get(k) else {
-            return (0, 0.0, V::zeros(), f64::INFINITY);
-        };
-        let ap = p - cap.a;
-        let t = ((ap.x * cap.ab.x + ap.y * cap.ab.y + ap.z * cap.ab.z) * cap.inv_l2).clamp(0.0, 1.0);
-        let off = ap - cap.ab * t;
-        let d = sdf + cap.r;
-        let u = if d > 1e-12 { off / d } else { V::zeros() };
-        (k, t, u, sdf)
+        let [x, y, z] = &cloud.xyz;
+        let (x, y, z) = (&x[..m], &y[..m], &z[..m]);
+        let (range, axial0, grazing) = (&cloud.range[..m], &cloud.axial[..m], &cloud.grazing[..m]);
+        let (lateral, floor) = (&cloud.lateral[..m], &cloud.floor[..m]);
+        let [ox, oy, oz] = &self.off;
+        let (ox, oy, oz, dist, sdf) = (&ox[..m], &oy[..m], &oz[..m], &self.dist[..m], &self.sdf[..m]);
+        let [nx, ny, nz] = &mut self.normal;
+        let (nx, ny, nz) = (&mut nx[..m], &mut ny[..m], &mut nz[..m]);
+        let (sigma, cost) = (&mut self.sigma[..m], &mut self.cost[..m]);
+        for i in 0..m {
+            let d = dist[i];
+            let out = d > 1e-12;
+            let (ux, uy, uz) = if out {
+                (ox[i] / d, oy[i] / d, oz[i] / d)
+            } else {
+                (0.0, 0.0, 0.0)
+            };
+            (nx[i], ny[i], nz[i]) = (ux, uy, uz);
+            let facing = range[i] > 1e-12 && ux * ux + uy * uy + uz * uz > 0.5;
+            let dot = ux * x[i] + uy * y[i] + uz * z[i];
+            let cos = if facing { (dot / range[i]).abs().min(1.0) } else { 1.0 };
+            let grazed = cos < MAX_INCIDENCE_COS;
+            let theta = if grazed { MAX_INCIDENCE_RAD } else { acos_unit(cos) };
+            let cos = if grazed { MAX_INCIDENCE_COS } else { cos };
+            let across = if facing { (1.0 - uz * uz).max(0.0) } else { 0.0 };
+            let g = std::f64::consts::FRAC_PI_2 - theta;
+            let axial = axial0[i] + grazing[i] * theta * theta / (g * g);
+            let s = (axial * axial * cos * cos + lateral[i] * lateral[i] * across)
+                .sqrt()
+                .max(floor[i]);
+            sigma[i] = s;
+            cost[i] = huber(sdf[i] / s, c).0;
+        }
+    }
+
+    /// Each point's contact from the last pass: its nearest capsule, the parameter of the
+    /// closest point on that capsule's axis, the unit direction from there out to the point
+    /// (zero on the axis), the signed distance and the point's sigma.
+    fn contacts(&self) -> impl Iterator<Item = Contact> + '_ {
+        let [nx, ny, nz] = &self.normal;
+        let normals = nx.iter().zip(ny).zip(nz).map(|((x, y), z)| V::new(*x, *y, *z));
+        self.link
+            .iter()
+            .zip(&self.t)
+            .zip(normals)
+            .zip(self.sdf.iter().zip(&self.sigma))
+            .map(|(((&link, &t), normal), (&sdf, &sigma))| Contact {
+                link,
+                t,
+                normal,
+                sdf,
+                sigma,
+            })
     }
 }
 
@@ -404,46 +498,51 @@ struct Contact {
 
 /// Data cost of a chain: each point's Huber cost of its signed distance from the union in
 /// its own sigma there, plus the log of that sigma (a chain that turns its surfaces edge-on
-/// to the camera buys nothing by it). Each point's contact is left in `contacts`, which the
-/// next step's Jacobian reads instead of searching again.
-fn chain_cost_into(
-    cloud: &Cloud,
-    verts: &[V],
-    radii: &[f64],
-    c: f64,
-    scratch: &mut Nearest,
-    contacts: &mut Vec<Contact>,
-) -> f64 {
-    scratch.search(cloud, verts, radii);
-    contacts.clear();
+/// to the camera buys nothing by it). Each point's contact (nearest capsule, normal, sigma)
+/// is left in `near`, which the next step's Jacobian reads instead of searching again.
+fn chain_cost_into(cloud: &Cloud, verts: &[V], radii: &[f64], c: f64, near: &mut Nearest) -> f64 {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has just been seen to support AVX2, all that the function enables.
+        return unsafe { chain_cost_avx2(cloud, verts, radii, c, near) };
+    }
+    chain_cost_body(cloud, verts, radii, c, near)
+}
+
+/// `chain_cost_body` compiled for AVX2: twice the lanes of the baseline's SSE2 down the
+/// arrays. The same operations in the same order on each point, and no fused multiply-add,
+/// so it returns the same bits as the baseline build.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn chain_cost_avx2(cloud: &Cloud, verts: &[V], radii: &[f64], c: f64, near: &mut Nearest) -> f64 {
+    chain_cost_body(cloud, verts, radii, c, near)
+}
+
+/// `chain_cost_into` for any CPU.
+#[inline(always)]
+fn chain_cost_body(cloud: &Cloud, verts: &[V], radii: &[f64], c: f64, near: &mut Nearest) -> f64 {
+    near.search(cloud, verts, radii);
+    near.score(cloud, c);
     let mut huber_sum = 0.0;
     let mut ln_sum = 0.0;
     // The log sigmas are summed as the logs of products of 16 ratios (each at least 1 and,
     // short of points a million kilometres off, too small for 16 to overflow): one log per
     // 16 points, not per point.
-    for (chunk, samples) in cloud.samples.chunks(16).enumerate() {
+    for ((cost, sigma), floor) in near
+        .cost
+        .chunks(16)
+        .zip(near.sigma.chunks(16))
+        .zip(cloud.floor.chunks(16))
+    {
         let mut product = 1.0;
-        for (j, p) in samples.iter().enumerate() {
-            let (link, t, normal, sdf) = scratch.at(16 * chunk + j, &p.at);
-            let sigma = p.sigma(&normal);
-            contacts.push(Contact {
-                link,
-                t,
-                normal,
-                sdf,
-                sigma,
-            });
-            huber_sum += huber(sdf / sigma, c).0;
-            product *= sigma / p.floor;
+        for ((h, s), f) in cost.iter().zip(sigma).zip(floor) {
+            huber_sum += h;
+            product *= s / f;
         }
         ln_sum += if product.is_finite() {
             product.ln()
         } else {
-            contacts[16 * chunk..]
-                .iter()
-                .zip(samples)
-                .map(|(k, p)| (k.sigma / p.floor).ln())
-                .sum()
+            sigma.iter().zip(floor).map(|(s, f)| (s / f).ln()).sum()
         };
     }
     huber_sum + ln_sum
@@ -452,7 +551,7 @@ fn chain_cost_into(
 /// `chain_cost_into` without the contacts.
 #[cfg(test)]
 fn chain_cost(cloud: &Cloud, verts: &[V], radii: &[f64], c: f64) -> f64 {
-    chain_cost_into(cloud, verts, radii, c, &mut Nearest::default(), &mut Vec::new())
+    chain_cost_into(cloud, verts, radii, c, &mut Nearest::default())
 }
 
 /// The chain's link lengths, base to tip.
@@ -466,7 +565,8 @@ fn chain_length(verts: &[V]) -> f64 {
 }
 
 /// Levenberg–Marquardt on the vertices and radii, the base held near `base` and the chain's
-/// length within `reach`.
+/// length within `reach`; `scratch` holds the cost passes of the chain as it stands and of
+/// the step on trial.
 fn refine(
     cloud: &Cloud,
     mut verts: Vec<V>,
@@ -474,6 +574,7 @@ fn refine(
     base: Option<V>,
     reach: f64,
     prm: &CapsuleConfig,
+    scratch: &mut [Nearest; 2],
 ) -> Fit {
     let n = radii.len();
     let dim = 3 * (n + 1) + n;
@@ -490,16 +591,15 @@ fn refine(
                 .map(|r| 0.5 * RADIUS_WEIGHT * (r - RADIUS_PRIOR_M).powi(2))
                 .sum::<f64>()
     };
-    let (mut near, mut trial) = (Vec::with_capacity(cloud.len()), Vec::with_capacity(cloud.len()));
-    let mut scratch = Nearest::default();
-    let mut cost = chain_cost_into(cloud, &verts, &radii, c, &mut scratch, &mut near);
+    let [near, trial] = scratch;
+    let mut cost = chain_cost_into(cloud, &verts, &radii, c, near);
     let mut objective = cost + prior(&verts, &radii);
     let mut mu = 1e-3;
     for _ in 0..prm.iterations {
         // Each point touches one link's two end vertices and radius: its 7 x 7 block is
         // summed per link, and the blocks are laid into the normal equations after.
         let mut blocks = vec![(SMatrix::<f64, 7, 7>::zeros(), SVector::<f64, 7>::zeros()); n];
-        for contact in &near {
+        for contact in near.contacts() {
             // The sigma is held for the step (iteratively reweighted).
             let (bt, bu, s) = (contact.t, contact.normal, contact.sigma);
             let r = contact.sdf / s;
@@ -577,13 +677,13 @@ fn refine(
             let nr: Vec<f64> = (0..n)
                 .map(|k| (radii[k] + delta[3 * (n + 1) + k]).clamp(0.003, 0.2))
                 .collect();
-            let nc = chain_cost_into(cloud, &nv, &nr, c, &mut scratch, &mut trial);
+            let nc = chain_cost_into(cloud, &nv, &nr, c, trial);
             let no = nc + prior(&nv, &nr);
             if no < objective {
                 verts = nv;
                 radii = nr;
                 cost = nc;
-                std::mem::swap(&mut near, &mut trial);
+                std::mem::swap(near, trial);
                 // A step that gains almost nothing has converged: the next would only burn
                 // its damped trials (a cost pass each) finding no better.
                 go_on = objective - no > CONVERGED_NATS;
@@ -608,13 +708,13 @@ fn refine(
         let farthest = cloud
             .samples
             .iter()
-            .zip(&near)
+            .zip(near.contacts())
             .filter(|(_, contact)| contact.link == n - 1)
             .map(|(p, _)| (p.at - a).dot(&u))
             .fold(f64::NEG_INFINITY, f64::max);
         if farthest.is_finite() && farthest > 0.0 && farthest < len {
             verts[n] = a + u * farthest;
-            cost = chain_cost_into(cloud, &verts, &radii, c, &mut scratch, &mut trial);
+            cost = chain_cost_into(cloud, &verts, &radii, c, trial);
         }
     }
     Fit { verts, radii, cost }
@@ -622,13 +722,7 @@ fn refine(
 
 /// `fit`'s chain with one joint taken out (its two links joined, their radii averaged):
 /// of its joints, the one whose loss raises the data cost least. None for a single link.
-fn merged(
-    cloud: &Cloud,
-    fit: &Fit,
-    c: f64,
-    scratch: &mut Nearest,
-    contacts: &mut Vec<Contact>,
-) -> Option<(Vec<V>, Vec<f64>)> {
+fn merged(cloud: &Cloud, fit: &Fit, c: f64, scratch: &mut Nearest) -> Option<(Vec<V>, Vec<f64>)> {
     (1..fit.radii.len())
         .map(|j| {
             let mut verts = fit.verts.clone();
@@ -636,7 +730,7 @@ fn merged(
             let mut radii = fit.radii.clone();
             radii[j - 1] = 0.5 * (radii[j - 1] + radii[j]);
             radii.remove(j);
-            let cost = chain_cost_into(cloud, &verts, &radii, c, scratch, contacts);
+            let cost = chain_cost_into(cloud, &verts, &radii, c, scratch);
             (cost, verts, radii)
         })
         .min_by(|a, b| a.0.total_cmp(&b.0))
@@ -671,19 +765,18 @@ fn polyline_dp(pts: &[V], max_segs: usize) -> Vec<Option<Vec<usize>>> {
     let inf = f64::INFINITY;
     let mut best = vec![vec![inf; m]; max_segs + 1];
     let mut from = vec![vec![0usize; m]; max_segs + 1];
-    for (b, slot) in best[1].iter_mut().enumerate().skip(1) {
-        *slot = cost(0, b);
-    }
-    for k in 2..=max_segs {
-        let (done, rest) = best.split_at_mut(k);
-        let prev = &done[k - 1];
-        let cells = rest[0].iter_mut().zip(from[k].iter_mut()).enumerate().skip(k);
-        for (b, (slot, back)) in cells {
-            for (a, pa) in prev.iter().enumerate().take(b).skip(k - 1) {
-                let v = pa + cost(a, b);
-                if v < *slot {
-                    *slot = v;
-                    *back = a;
+    // Every count's layer reads the same segment costs: each is computed once, with the
+    // vertices before `b` final in every layer by then, and the layers' cells visited in the
+    // same order (rising `a`) as layer by layer.
+    for b in 1..m {
+        best[1][b] = cost(0, b);
+        for a in 1..b {
+            let c = cost(a, b);
+            for k in 2..=max_segs.min(a + 1) {
+                let v = best[k - 1][a] + c;
+                if v < best[k][b] {
+                    best[k][b] = v;
+                    from[k][b] = a;
                 }
             }
         }
@@ -775,14 +868,21 @@ impl Estimator for CapsuleEstimator {
         // found is not lost to the smaller count's search; the polyline start only where
         // one of those two is missing (the most links; the first frame).
         let mut fits: Vec<Option<Fit>> = vec![None; self.tracks.len()];
-        let (mut scratch, mut contacts) = (Nearest::default(), Vec::new());
         for (i, track) in self.tracks.iter().enumerate().rev() {
             let n = self.min_links as usize + i;
             let mut starts_n: Vec<Fit> = Vec::new();
             let above = fits.get(i + 1).and_then(Option::as_ref);
             if let Some(Some(idx)) = starts.get(n).filter(|_| above.is_none() || track.last.is_none()) {
                 let verts: Vec<V> = idx.iter().map(|&j| curve[j]).collect();
-                starts_n.push(refine(&reached, verts, vec![RADIUS_PRIOR_M; n], base, reach, prm));
+                starts_n.push(refine(
+                    &reached,
+                    verts,
+                    vec![RADIUS_PRIOR_M; n],
+                    base,
+                    reach,
+                    prm,
+                    &mut self.fit_scratch,
+                ));
             }
             if let Some(last) = &track.last {
                 starts_n.push(refine(
@@ -792,12 +892,13 @@ impl Estimator for CapsuleEstimator {
                     base,
                     reach,
                     prm,
+                    &mut self.fit_scratch,
                 ));
             }
             if let Some((verts, radii)) =
-                above.and_then(|f| merged(&reached, f, prm.huber_sigmas, &mut scratch, &mut contacts))
+                above.and_then(|f| merged(&reached, f, prm.huber_sigmas, &mut self.merge_scratch))
             {
-                starts_n.push(refine(&reached, verts, radii, base, reach, prm));
+                starts_n.push(refine(&reached, verts, radii, base, reach, prm, &mut self.fit_scratch));
             }
             // None: too few centre-curve points for this many links.
             fits[i] = starts_n.into_iter().min_by(|a, b| a.cost.total_cmp(&b.cost));
@@ -1022,7 +1123,15 @@ mod tests {
             V::new(0.27, 0.02, 0.63),
         ];
         let before = chain_cost(&pts, &start, &[0.03, 0.03], cfg.huber_sigmas);
-        let fit = refine(&pts, start, vec![0.03, 0.03], Some(truth[0]), f64::INFINITY, &cfg);
+        let fit = refine(
+            &pts,
+            start,
+            vec![0.03, 0.03],
+            Some(truth[0]),
+            f64::INFINITY,
+            &cfg,
+            &mut Default::default(),
+        );
         assert!(fit.cost < 0.01 * before, "{} against {before}", fit.cost);
         for (v, t) in fit.verts.iter().zip(&truth) {
             assert!((v - t).norm() < 0.005, "{:?} against {truth:?}", fit.verts);
@@ -1042,8 +1151,8 @@ mod tests {
             radii: vec![0.02, 0.04, 0.03],
             cost: 0.0,
         };
-        let (mut scratch, mut contacts) = (Nearest::default(), Vec::new());
-        let Some((verts, radii)) = merged(&pts, &three, 2.0, &mut scratch, &mut contacts) else {
+        let mut scratch = Nearest::default();
+        let Some((verts, radii)) = merged(&pts, &three, 2.0, &mut scratch) else {
             panic!("no merge of three links")
         };
         assert_eq!(verts, truth.to_vec());
@@ -1056,7 +1165,7 @@ mod tests {
             radii: vec![0.03],
             cost: 0.0,
         };
-        assert!(merged(&pts, &one, 2.0, &mut scratch, &mut contacts).is_none());
+        assert!(merged(&pts, &one, 2.0, &mut scratch).is_none());
     }
 
     #[test]
@@ -1070,9 +1179,25 @@ mod tests {
             ..CapsuleConfig::default()
         };
         let start = vec![truth[0], truth[1], V::new(0.0, 2.0, 0.4), truth[1], truth[2]];
-        let free = refine(&pts, start.clone(), vec![0.03; 4], Some(truth[0]), f64::INFINITY, &cfg);
+        let free = refine(
+            &pts,
+            start.clone(),
+            vec![0.03; 4],
+            Some(truth[0]),
+            f64::INFINITY,
+            &cfg,
+            &mut Default::default(),
+        );
         assert!(chain_length(&free.verts) > 2.0, "{:?}", free.verts);
-        let held = refine(&pts, start, vec![0.03; 4], Some(truth[0]), 0.8, &cfg);
+        let held = refine(
+            &pts,
+            start,
+            vec![0.03; 4],
+            Some(truth[0]),
+            0.8,
+            &cfg,
+            &mut Default::default(),
+        );
         assert!(chain_length(&held.verts) < 0.85, "{:?}", held.verts);
     }
 
@@ -1083,7 +1208,15 @@ mod tests {
         let cfg = CapsuleConfig::default();
         // The last link twice as long as the points reach: no point pulls it back.
         let start = vec![truth[0], truth[1], V::new(0.6, 0.0, 0.4)];
-        let fit = refine(&pts, start, vec![0.03, 0.03], Some(truth[0]), f64::INFINITY, &cfg);
+        let fit = refine(
+            &pts,
+            start,
+            vec![0.03, 0.03],
+            Some(truth[0]),
+            f64::INFINITY,
+            &cfg,
+            &mut Default::default(),
+        );
         assert!((fit.verts[2] - truth[2]).norm() < 0.01, "{:?}", fit.verts);
     }
 
@@ -1156,8 +1289,9 @@ mod tests {
         let cloud = Cloud::new(points.iter().map(|&p| fixed(p, 0.002)).collect());
         let mut nearest = Nearest::default();
         nearest.search(&cloud, &verts, &radii);
-        for (i, p) in points.iter().enumerate() {
-            let (k, t, u, sdf) = nearest.at(i, p);
+        nearest.score(&cloud, 2.0);
+        for (p, contact) in points.iter().zip(nearest.contacts()) {
+            let (k, t, u, sdf) = (contact.link, contact.t, contact.normal, contact.sdf);
             let sdfs: Vec<f64> = (0..3)
                 .map(|j| seg_closest(p, &verts[j], &verts[j + 1]).2 - radii[j])
                 .collect();
@@ -1172,6 +1306,70 @@ mod tests {
             let expected = if d > 1e-12 { (p - c) / d } else { V::zeros() };
             assert!((u - expected).norm() < 1e-9, "{u:?} against {expected:?}");
         }
+    }
+
+    /// Points around a bent three-link chain 2 m from the camera, with the Kinect model's
+    /// sigmas: on the surface, off it, on an axis and at grazing incidence.
+    fn bent_chain_cloud() -> (Vec<V>, Vec<f64>, Cloud) {
+        let verts = vec![
+            V::new(0.0, -0.3, 2.0),
+            V::new(0.05, 0.1, 2.1),
+            V::new(0.3, 0.2, 2.05),
+            V::new(0.35, 0.5, 1.9),
+        ];
+        let radii = vec![0.03, 0.025, 0.02];
+        use crate::rng::Draw;
+        let mut rng = crate::rng::stream(7, 0);
+        let samples = (0..333)
+            .map(|i| {
+                let k = i % 3;
+                let t = rng.uniform(-0.1, 1.1);
+                let axis = verts[k] + (verts[k + 1] - verts[k]) * t;
+                let dir = V::new(rng.normal(), rng.normal(), rng.normal()).normalize();
+                let r = if i % 37 == 0 {
+                    0.0
+                } else {
+                    radii[k] + 0.004 * rng.normal()
+                };
+                Sample::new(axis + dir * r, 0.0022, 0.0015, 1.0)
+            })
+            .collect();
+        (verts, radii, Cloud::new(samples))
+    }
+
+    #[test]
+    fn the_vectorised_pass_returns_the_baseline_builds_bits() {
+        // `chain_cost_into` runs the AVX2 build where the CPU has it; the body called here is
+        // compiled for the baseline. Same operations per point, so the same bits.
+        let (verts, radii, cloud) = bent_chain_cloud();
+        let (mut fast, mut plain) = (Nearest::default(), Nearest::default());
+        let a = chain_cost_into(&cloud, &verts, &radii, 2.0, &mut fast);
+        let b = chain_cost_body(&cloud, &verts, &radii, 2.0, &mut plain);
+        assert_eq!(a.to_bits(), b.to_bits(), "{a} against {b}");
+        for (x, y) in fast.contacts().zip(plain.contacts()) {
+            assert_eq!(x.link, y.link);
+            for (u, v) in [(x.t, y.t), (x.sdf, y.sdf), (x.sigma, y.sigma)] {
+                assert_eq!(u.to_bits(), v.to_bits());
+            }
+            assert_eq!(x.normal, y.normal);
+        }
+    }
+
+    #[test]
+    fn the_pass_reads_each_points_sigma_as_its_sample_does() {
+        let (verts, radii, cloud) = bent_chain_cloud();
+        let mut near = Nearest::default();
+        chain_cost_into(&cloud, &verts, &radii, 2.0, &mut near);
+        let (mut on_axis, mut grazing) = (0, 0);
+        for (p, contact) in cloud.samples.iter().zip(near.contacts()) {
+            let expected = p.sigma(&contact.normal);
+            assert_eq!(contact.sigma.to_bits(), expected.to_bits(), "{p:?}");
+            on_axis += usize::from(contact.normal == V::zeros());
+            let cos = contact.normal.dot(&p.at).abs() / p.range;
+            grazing += usize::from(cos < MAX_INCIDENCE_COS);
+        }
+        // The cloud reaches the model's special cases: points on an axis, and past 80 degrees.
+        assert!(on_axis > 0 && grazing > 0, "{on_axis} on an axis, {grazing} grazing");
     }
 
     #[test]
