@@ -382,7 +382,7 @@ impl Nearest {
         let m = cloud.len();
         self.caps.clear();
         self.caps.extend(capsules(verts, radii));
-        // Sized, not filled: the first capsule's row writes every entry.
+        // Sized, not filled: the scan writes every entry.
         self.link.resize(m, 0);
         for v in [&mut self.t, &mut self.dist, &mut self.sdf]
             .into_iter()
@@ -391,32 +391,26 @@ impl Nearest {
             v.resize(m, 0.0);
         }
         let [x, y, z] = &cloud.xyz;
-        let (x, y, z) = (&x[..m], &y[..m], &z[..m]);
         let [ox, oy, oz] = &mut self.off;
-        let (ox, oy, oz) = (&mut ox[..m], &mut oy[..m], &mut oz[..m]);
-        let (link, tt, dist, best) = (
-            &mut self.link[..m],
-            &mut self.t[..m],
-            &mut self.dist[..m],
-            &mut self.sdf[..m],
-        );
-        for (k, cap) in self.caps.iter().enumerate() {
-            let (a, ab, inv_l2, r) = (cap.a, cap.ab, cap.inv_l2, cap.r);
-            for i in 0..m {
-                let (px, py, pz) = (x[i] - a.x, y[i] - a.y, z[i] - a.z);
-                let t = ((px * ab.x + py * ab.y + pz * ab.z) * inv_l2).clamp(0.0, 1.0);
-                let (qx, qy, qz) = (px - ab.x * t, py - ab.y * t, pz - ab.z * t);
-                let sdf = (qx * qx + qy * qy + qz * qz).sqrt() - r;
-                // Every array written either way (selects, not branches): the loop vectorises.
-                let take = k == 0 || sdf < best[i];
-                link[i] = if take { k } else { link[i] };
-                tt[i] = if take { t } else { tt[i] };
-                ox[i] = if take { qx } else { ox[i] };
-                oy[i] = if take { qy } else { oy[i] };
-                oz[i] = if take { qz } else { oz[i] };
-                dist[i] = if take { sdf + r } else { dist[i] };
-                best[i] = if take { sdf } else { best[i] };
-            }
+        let out = Scan {
+            link: &mut self.link[..m],
+            t: &mut self.t[..m],
+            off: [&mut ox[..m], &mut oy[..m], &mut oz[..m]],
+            dist: &mut self.dist[..m],
+            sdf: &mut self.sdf[..m],
+        };
+        let xyz = [&x[..m], &y[..m], &z[..m]];
+        // A chain of known length unrolls the capsules' loop inside the points' loop.
+        match self.caps.len() {
+            1 => scan::<1>(&self.caps, xyz, out),
+            2 => scan::<2>(&self.caps, xyz, out),
+            3 => scan::<3>(&self.caps, xyz, out),
+            4 => scan::<4>(&self.caps, xyz, out),
+            5 => scan::<5>(&self.caps, xyz, out),
+            6 => scan::<6>(&self.caps, xyz, out),
+            7 => scan::<7>(&self.caps, xyz, out),
+            8 => scan::<8>(&self.caps, xyz, out),
+            _ => scan::<0>(&self.caps, xyz, out),
         }
     }
 
@@ -482,6 +476,65 @@ impl Nearest {
                 sdf,
                 sigma,
             })
+    }
+}
+
+/// Where the nearest-capsule scan writes, one entry per point: the capsule, the parameter
+/// of the closest point on its axis, the offset from there out to the point, its length
+/// and the signed distance.
+struct Scan<'a> {
+    link: &'a mut [usize],
+    t: &'a mut [f64],
+    off: [&'a mut [f64]; 3],
+    dist: &'a mut [f64],
+    sdf: &'a mut [f64],
+}
+
+/// Each point's nearest of `caps` (the first of equals), its nearest so far held in
+/// registers across the capsules and stored once: selecting into the arrays capsule by
+/// capsule compiles to masked stores, which ran at a fraction of the speed on this host.
+/// `N` is the number of capsules (0: any), so that the capsules' loop unrolls and the
+/// points' loop vectorises.
+#[inline(always)]
+fn scan<const N: usize>(caps: &[Capsule], [x, y, z]: [&[f64]; 3], out: Scan<'_>) {
+    let caps = if N > 0 { &caps[..N] } else { caps };
+    let Scan {
+        link,
+        t,
+        off: [ox, oy, oz],
+        dist,
+        sdf,
+    } = out;
+    let m = link.len();
+    let (x, y, z) = (&x[..m], &y[..m], &z[..m]);
+    let (t, ox, oy, oz, dist, sdf) = (
+        &mut t[..m],
+        &mut ox[..m],
+        &mut oy[..m],
+        &mut oz[..m],
+        &mut dist[..m],
+        &mut sdf[..m],
+    );
+    for i in 0..m {
+        let (mut bk, mut bt, mut bq, mut bd, mut bs) = (0, 0.0, (0.0, 0.0, 0.0), 0.0, f64::INFINITY);
+        for (k, cap) in caps.iter().enumerate() {
+            let (a, ab) = (cap.a, cap.ab);
+            let (px, py, pz) = (x[i] - a.x, y[i] - a.y, z[i] - a.z);
+            let tk = ((px * ab.x + py * ab.y + pz * ab.z) * cap.inv_l2).clamp(0.0, 1.0);
+            let q = (px - ab.x * tk, py - ab.y * tk, pz - ab.z * tk);
+            let s = (q.0 * q.0 + q.1 * q.1 + q.2 * q.2).sqrt() - cap.r;
+            let take = k == 0 || s < bs;
+            bk = if take { k } else { bk };
+            bt = if take { tk } else { bt };
+            bq = if take { q } else { bq };
+            bd = if take { s + cap.r } else { bd };
+            bs = if take { s } else { bs };
+        }
+        link[i] = bk;
+        t[i] = bt;
+        (ox[i], oy[i], oz[i]) = bq;
+        dist[i] = bd;
+        sdf[i] = bs;
     }
 }
 
@@ -1285,14 +1338,29 @@ mod tests {
             V::new(0.3, 0.1, 2.0),
             V::new(-0.1, 0.2, 1.4),
         ];
+        assert_nearest_matches_segments(&verts, &radii, &points);
+        // Past eight links the scan runs without its unrolled kernel: a zigzag of ten.
+        let verts: Vec<V> = (0..11)
+            .map(|k| V::new(0.05 * (k % 2) as f64, 0.01 * k as f64, 1.5 + 0.08 * k as f64))
+            .collect();
+        let radii: Vec<f64> = (0..10).map(|k| 0.02 + 0.002 * k as f64).collect();
+        let points: Vec<V> = (0..60)
+            .map(|i| V::new(0.1 * (i as f64 * 0.7).sin(), 0.002 * i as f64, 1.45 + 0.015 * i as f64))
+            .collect();
+        assert_nearest_matches_segments(&verts, &radii, &points);
+    }
+
+    /// `Nearest`'s capsule, axis parameter, normal and distance for each of `points` against
+    /// a plain search over the chain's segments.
+    fn assert_nearest_matches_segments(verts: &[V], radii: &[f64], points: &[V]) {
         // The sigmas play no part in the search.
         let cloud = Cloud::new(points.iter().map(|&p| fixed(p, 0.002)).collect());
         let mut nearest = Nearest::default();
-        nearest.search(&cloud, &verts, &radii);
+        nearest.search(&cloud, verts, radii);
         nearest.score(&cloud, 2.0);
         for (p, contact) in points.iter().zip(nearest.contacts()) {
             let (k, t, u, sdf) = (contact.link, contact.t, contact.normal, contact.sdf);
-            let sdfs: Vec<f64> = (0..3)
+            let sdfs: Vec<f64> = (0..radii.len())
                 .map(|j| seg_closest(p, &verts[j], &verts[j + 1]).2 - radii[j])
                 .collect();
             let best = sdfs.iter().copied().fold(f64::INFINITY, f64::min);
