@@ -357,11 +357,10 @@ impl Cloud {
     }
 }
 
-/// Each point's nearest capsule (the first of equals), found capsule by capsule down whole
-/// arrays of points: the parameter of the closest point on its axis, the offset from there
-/// out to the point, its length and the signed distance; then each point's unit normal,
-/// sigma and Huber cost, also down whole arrays. Scratch for one cost pass, kept to spare
-/// the allocations.
+/// Each point's nearest capsule (the first of equals; `scan`): the parameter of the closest
+/// point on its axis, the offset from there out to the point, its length and the signed
+/// distance; then each point's unit normal, sigma and Huber cost, down whole arrays.
+/// Scratch for one cost pass, kept to spare the allocations.
 #[derive(Debug, Clone, Default)]
 struct Nearest {
     caps: Vec<Capsule>,
@@ -1162,6 +1161,18 @@ mod tests {
         )
     }
 
+    /// `refine` with buffers of its own.
+    fn fresh_refine(
+        cloud: &Cloud,
+        verts: Vec<V>,
+        radii: Vec<f64>,
+        base: Option<V>,
+        reach: f64,
+        prm: &CapsuleConfig,
+    ) -> Fit {
+        refine(cloud, verts, radii, base, reach, prm, &mut Default::default())
+    }
+
     #[test]
     fn levenberg_marquardt_finds_the_chain_from_a_perturbed_start() {
         let truth = [V::new(0.0, 0.0, 0.0), V::new(0.0, 0.0, 0.4), V::new(0.3, 0.0, 0.6)];
@@ -1176,15 +1187,7 @@ mod tests {
             V::new(0.27, 0.02, 0.63),
         ];
         let before = chain_cost(&pts, &start, &[0.03, 0.03], cfg.huber_sigmas);
-        let fit = refine(
-            &pts,
-            start,
-            vec![0.03, 0.03],
-            Some(truth[0]),
-            f64::INFINITY,
-            &cfg,
-            &mut Default::default(),
-        );
+        let fit = fresh_refine(&pts, start, vec![0.03, 0.03], Some(truth[0]), f64::INFINITY, &cfg);
         assert!(fit.cost < 0.01 * before, "{} against {before}", fit.cost);
         for (v, t) in fit.verts.iter().zip(&truth) {
             assert!((v - t).norm() < 0.005, "{:?} against {truth:?}", fit.verts);
@@ -1232,25 +1235,9 @@ mod tests {
             ..CapsuleConfig::default()
         };
         let start = vec![truth[0], truth[1], V::new(0.0, 2.0, 0.4), truth[1], truth[2]];
-        let free = refine(
-            &pts,
-            start.clone(),
-            vec![0.03; 4],
-            Some(truth[0]),
-            f64::INFINITY,
-            &cfg,
-            &mut Default::default(),
-        );
+        let free = fresh_refine(&pts, start.clone(), vec![0.03; 4], Some(truth[0]), f64::INFINITY, &cfg);
         assert!(chain_length(&free.verts) > 2.0, "{:?}", free.verts);
-        let held = refine(
-            &pts,
-            start,
-            vec![0.03; 4],
-            Some(truth[0]),
-            0.8,
-            &cfg,
-            &mut Default::default(),
-        );
+        let held = fresh_refine(&pts, start, vec![0.03; 4], Some(truth[0]), 0.8, &cfg);
         assert!(chain_length(&held.verts) < 0.85, "{:?}", held.verts);
     }
 
@@ -1261,15 +1248,7 @@ mod tests {
         let cfg = CapsuleConfig::default();
         // The last link twice as long as the points reach: no point pulls it back.
         let start = vec![truth[0], truth[1], V::new(0.6, 0.0, 0.4)];
-        let fit = refine(
-            &pts,
-            start,
-            vec![0.03, 0.03],
-            Some(truth[0]),
-            f64::INFINITY,
-            &cfg,
-            &mut Default::default(),
-        );
+        let fit = fresh_refine(&pts, start, vec![0.03, 0.03], Some(truth[0]), f64::INFINITY, &cfg);
         assert!((fit.verts[2] - truth[2]).norm() < 0.01, "{:?}", fit.verts);
     }
 
