@@ -153,34 +153,38 @@ impl Sample {
     }
 
     /// Sigma of the point's distance along the surface normal `normal` (unit; zero when the
-    /// point lies on a link's axis, read as head-on). The cost pass computes it down whole
-    /// arrays (`Nearest::score`); this per-point form is the reference the tests hold it to.
+    /// point lies on a link's axis, read as head-on).
     #[cfg(test)]
     fn sigma(&self, normal: &V) -> f64 {
-        let facing = self.range > 1e-12 && normal.norm_squared() > 0.5;
-        let cos = if facing {
-            (normal.dot(&self.at) / self.range).abs().min(1.0)
-        } else {
-            1.0
-        };
-        let (theta, cos) = if cos < MAX_INCIDENCE_COS {
-            (MAX_INCIDENCE_RAD, MAX_INCIDENCE_COS)
-        } else {
-            (acos_unit(cos), cos)
-        };
-        // The jitter lies in the image plane: its share of the normal is the normal's part
-        // across the optical axis.
-        let across = if facing {
-            (1.0 - normal.z * normal.z).max(0.0)
-        } else {
-            0.0
-        };
-        let g = std::f64::consts::FRAC_PI_2 - theta;
-        let axial = self.axial + self.grazing * theta * theta / (g * g);
-        (axial * axial * cos * cos + self.lateral * self.lateral * across)
-            .sqrt()
-            .max(self.floor)
+        let at = (self.at.x, self.at.y, self.at.z);
+        let noise = [self.range, self.axial, self.grazing, self.lateral, self.floor];
+        sigma_along(at, (normal.x, normal.y, normal.z), noise)
     }
+}
+
+/// Sigma of a point's distance along the unit normal `u` (zero when the point lies on a
+/// link's axis, read as head-on), from its position `at` and its `Sample` terms `[range,
+/// axial, grazing, lateral, floor]`. Scalar arithmetic, inlined into the cost pass's loop
+/// down arrays, which vectorises it.
+#[inline(always)]
+fn sigma_along(at: (f64, f64, f64), u: (f64, f64, f64), [range, axial, grazing, lateral, floor]: [f64; 5]) -> f64 {
+    let facing = range > 1e-12 && u.0 * u.0 + u.1 * u.1 + u.2 * u.2 > 0.5;
+    let cos = if facing {
+        ((u.0 * at.0 + u.1 * at.1 + u.2 * at.2) / range).abs().min(1.0)
+    } else {
+        1.0
+    };
+    let grazed = cos < MAX_INCIDENCE_COS;
+    let theta = if grazed { MAX_INCIDENCE_RAD } else { acos_unit(cos) };
+    let cos = if grazed { MAX_INCIDENCE_COS } else { cos };
+    // The jitter lies in the image plane: its share of the normal is the normal's part
+    // across the optical axis.
+    let across = if facing { (1.0 - u.2 * u.2).max(0.0) } else { 0.0 };
+    let g = std::f64::consts::FRAC_PI_2 - theta;
+    let axial = axial + grazing * theta * theta / (g * g);
+    (axial * axial * cos * cos + lateral * lateral * across)
+        .sqrt()
+        .max(floor)
 }
 
 /// `acos` on [0, 1] to 2e-8 rad (Abramowitz and Stegun 4.4.46): libm's took a tenth of
@@ -413,8 +417,8 @@ impl Nearest {
         }
     }
 
-    /// Each point's unit normal (zero on the axis), its sigma along it (`Sample::sigma`, the
-    /// same arithmetic down arrays) and its Huber cost in that sigma, from the last search.
+    /// Each point's unit normal (zero on the axis), its sigma along it (`sigma_along`) and its
+    /// Huber cost in that sigma, from the last search.
     #[inline(always)]
     fn score(&mut self, cloud: &Cloud, c: f64) {
         let m = cloud.len();
@@ -424,7 +428,7 @@ impl Nearest {
         }
         let [x, y, z] = &cloud.xyz;
         let (x, y, z) = (&x[..m], &y[..m], &z[..m]);
-        let (range, axial0, grazing) = (&cloud.range[..m], &cloud.axial[..m], &cloud.grazing[..m]);
+        let (range, axial, grazing) = (&cloud.range[..m], &cloud.axial[..m], &cloud.grazing[..m]);
         let (lateral, floor) = (&cloud.lateral[..m], &cloud.floor[..m]);
         let [ox, oy, oz] = &self.off;
         let (ox, oy, oz, dist, sdf) = (&ox[..m], &oy[..m], &oz[..m], &self.dist[..m], &self.sdf[..m]);
@@ -440,18 +444,8 @@ impl Nearest {
                 (0.0, 0.0, 0.0)
             };
             (nx[i], ny[i], nz[i]) = (ux, uy, uz);
-            let facing = range[i] > 1e-12 && ux * ux + uy * uy + uz * uz > 0.5;
-            let dot = ux * x[i] + uy * y[i] + uz * z[i];
-            let cos = if facing { (dot / range[i]).abs().min(1.0) } else { 1.0 };
-            let grazed = cos < MAX_INCIDENCE_COS;
-            let theta = if grazed { MAX_INCIDENCE_RAD } else { acos_unit(cos) };
-            let cos = if grazed { MAX_INCIDENCE_COS } else { cos };
-            let across = if facing { (1.0 - uz * uz).max(0.0) } else { 0.0 };
-            let g = std::f64::consts::FRAC_PI_2 - theta;
-            let axial = axial0[i] + grazing[i] * theta * theta / (g * g);
-            let s = (axial * axial * cos * cos + lateral[i] * lateral[i] * across)
-                .sqrt()
-                .max(floor[i]);
+            let noise = [range[i], axial[i], grazing[i], lateral[i], floor[i]];
+            let s = sigma_along((x[i], y[i], z[i]), (ux, uy, uz), noise);
             sigma[i] = s;
             cost[i] = huber(sdf[i] / s, c).0;
         }
