@@ -85,9 +85,8 @@ pub struct CapsuleEstimator {
     /// Where the arm met the support plane: the base is the contact that stays.
     contacts: Contacts,
     /// Cost-pass buffers kept across frames (sized once, not allocated and filled per fit):
-    /// the two a fit swaps between, and the merge search's.
+    /// the two a fit swaps between; the merge search, run before its fit, uses the first.
     fit_scratch: [Nearest; 2],
-    merge_scratch: Nearest,
 }
 
 impl CapsuleEstimator {
@@ -105,7 +104,6 @@ impl CapsuleEstimator {
             tracks: vec![Track::default(); (max_links - min_links + 1) as usize],
             contacts: Contacts::default(),
             fit_scratch: Default::default(),
-            merge_scratch: Nearest::default(),
         }
     }
 }
@@ -325,12 +323,10 @@ fn capsules<'a>(verts: &'a [V], radii: &'a [f64]) -> impl Iterator<Item = Capsul
     })
 }
 
-/// A frame's samples, their coordinates and noise terms also laid out one array each: the
-/// cost pass runs down whole arrays, which the compiler vectorises, rather than point by
-/// point.
+/// A frame's samples, laid out one array a field (coordinates and noise terms): the cost
+/// pass runs down whole arrays, which the compiler vectorises, rather than point by point.
 #[derive(Debug, Clone, Default)]
 struct Cloud {
-    samples: Vec<Sample>,
     xyz: [Vec<f64>; 3],
     range: Vec<f64>,
     axial: Vec<f64>,
@@ -340,24 +336,25 @@ struct Cloud {
 }
 
 impl Cloud {
-    /// `samples`, with their coordinates and noise terms laid out by field.
-    fn new(samples: Vec<Sample>) -> Self {
-        let xyz = std::array::from_fn(|a| samples.iter().map(|s| s.at[a]).collect());
-        let field = |f: fn(&Sample) -> f64| samples.iter().map(f).collect();
-        Self {
-            xyz,
-            range: field(|s| s.range),
-            axial: field(|s| s.axial),
-            grazing: field(|s| s.grazing),
-            lateral: field(|s| s.lateral),
-            floor: field(|s| s.floor),
-            samples,
+    /// `samples`, laid out by field.
+    fn new(samples: impl IntoIterator<Item = Sample>) -> Self {
+        let mut cloud = Self::default();
+        for s in samples {
+            for (axis, v) in cloud.xyz.iter_mut().zip(s.at.iter()) {
+                axis.push(*v);
+            }
+            cloud.range.push(s.range);
+            cloud.axial.push(s.axial);
+            cloud.grazing.push(s.grazing);
+            cloud.lateral.push(s.lateral);
+            cloud.floor.push(s.floor);
         }
+        cloud
     }
 
     /// Number of samples.
     fn len(&self) -> usize {
-        self.samples.len()
+        self.range.len()
     }
 }
 
@@ -751,12 +748,14 @@ fn refine(
     if len > 1e-9 {
         let u = axis / len;
         // `near` holds the contacts of the chain as it stands.
-        let farthest = cloud
-            .samples
+        let [x, y, z] = &cloud.xyz;
+        let farthest = x
             .iter()
+            .zip(y)
+            .zip(z)
             .zip(near.contacts())
             .filter(|(_, contact)| contact.link == n - 1)
-            .map(|(p, _)| (p.at - a).dot(&u))
+            .map(|(((x, y), z), _)| (V::new(*x, *y, *z) - a).dot(&u))
             .fold(f64::NEG_INFINITY, f64::max);
         if farthest.is_finite() && farthest > 0.0 && farthest < len {
             verts[n] = a + u * farthest;
@@ -900,13 +899,7 @@ impl Estimator for CapsuleEstimator {
         }
         // The walk joins stray pieces to the arm too; only points it left unreached (none, as
         // a rule) are left out of the fit.
-        let reached = Cloud::new(
-            pts.iter()
-                .zip(&arc)
-                .filter(|(_, a)| a.is_finite())
-                .map(|(p, _)| *p)
-                .collect(),
-        );
+        let reached = Cloud::new(pts.iter().zip(&arc).filter(|(_, a)| a.is_finite()).map(|(p, _)| *p));
         let max_segs = self.max_links as usize;
         let starts = polyline_dp(&curve, max_segs.min(curve.len() - 1));
         // From the most links down: each count starts from its last chain and from the next
@@ -942,7 +935,7 @@ impl Estimator for CapsuleEstimator {
                 ));
             }
             if let Some((verts, radii)) =
-                above.and_then(|f| merged(&reached, f, prm.huber_sigmas, &mut self.merge_scratch))
+                above.and_then(|f| merged(&reached, f, prm.huber_sigmas, &mut self.fit_scratch[0]))
             {
                 starts_n.push(refine(&reached, verts, radii, base, reach, prm, &mut self.fit_scratch));
             }
@@ -1150,8 +1143,7 @@ mod tests {
         Cloud::new(
             tube(corners, r)
                 .iter()
-                .map(|p| fixed(V::new(p[0] as f64, p[1] as f64, p[2] as f64), 0.002))
-                .collect(),
+                .map(|p| fixed(V::new(p[0] as f64, p[1] as f64, p[2] as f64), 0.002)),
         )
     }
 
@@ -1327,7 +1319,7 @@ mod tests {
     /// a plain search over the chain's segments.
     fn assert_nearest_matches_segments(verts: &[V], radii: &[f64], points: &[V]) {
         // The sigmas play no part in the search.
-        let cloud = Cloud::new(points.iter().map(|&p| fixed(p, 0.002)).collect());
+        let cloud = Cloud::new(points.iter().map(|&p| fixed(p, 0.002)));
         let mut nearest = Nearest::default();
         nearest.search(&cloud, verts, radii);
         nearest.score(&cloud, 2.0);
@@ -1351,7 +1343,7 @@ mod tests {
 
     /// Points around a bent three-link chain 2 m from the camera, with the Kinect model's
     /// sigmas: on the surface, off it, on an axis and at grazing incidence.
-    fn bent_chain_cloud() -> (Vec<V>, Vec<f64>, Cloud) {
+    fn bent_chain_samples() -> (Vec<V>, Vec<f64>, Vec<Sample>) {
         let verts = vec![
             V::new(0.0, -0.3, 2.0),
             V::new(0.05, 0.1, 2.1),
@@ -1375,14 +1367,15 @@ mod tests {
                 Sample::new(axis + dir * r, 0.0022, 0.0015, 1.0)
             })
             .collect();
-        (verts, radii, Cloud::new(samples))
+        (verts, radii, samples)
     }
 
     #[test]
     fn the_vectorised_pass_returns_the_baseline_builds_bits() {
         // `chain_cost_into` runs the AVX2 build where the CPU has it; the body called here is
         // compiled for the baseline. Same operations per point, so the same bits.
-        let (verts, radii, cloud) = bent_chain_cloud();
+        let (verts, radii, samples) = bent_chain_samples();
+        let cloud = Cloud::new(samples);
         let (mut fast, mut plain) = (Nearest::default(), Nearest::default());
         let a = chain_cost_into(&cloud, &verts, &radii, 2.0, &mut fast);
         let b = chain_cost_body(&cloud, &verts, &radii, 2.0, &mut plain);
@@ -1398,11 +1391,12 @@ mod tests {
 
     #[test]
     fn the_pass_reads_each_points_sigma_as_its_sample_does() {
-        let (verts, radii, cloud) = bent_chain_cloud();
+        let (verts, radii, samples) = bent_chain_samples();
+        let cloud = Cloud::new(samples.iter().copied());
         let mut near = Nearest::default();
         chain_cost_into(&cloud, &verts, &radii, 2.0, &mut near);
         let (mut on_axis, mut grazing) = (0, 0);
-        for (p, contact) in cloud.samples.iter().zip(near.contacts()) {
+        for (p, contact) in samples.iter().zip(near.contacts()) {
             let expected = p.sigma(&contact.normal);
             assert_eq!(contact.sigma.to_bits(), expected.to_bits(), "{p:?}");
             on_axis += usize::from(contact.normal == V::zeros());
