@@ -8,7 +8,7 @@
 
 use std::collections::VecDeque;
 
-use nalgebra::{DMatrix, DVector, Matrix3, SMatrix, SVector, Vector3};
+use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 
 use crate::config::{CapsuleConfig, GeometricConfig};
 use crate::estimation::geometric::{Contacts, geodesic_from_base, with_failure_share};
@@ -451,6 +451,7 @@ impl Nearest {
     /// Each point's contact from the last pass: its nearest capsule, the parameter of the
     /// closest point on that capsule's axis, the unit direction from there out to the point
     /// (zero on the axis), the signed distance and the point's sigma.
+    #[cfg(test)]
     fn contacts(&self) -> impl Iterator<Item = Contact> + '_ {
         let [nx, ny, nz] = &self.normal;
         let normals = nx.iter().zip(ny).zip(nz).map(|((x, y), z)| V::new(*x, *y, *z));
@@ -529,7 +530,9 @@ fn scan<const N: usize>(caps: &[Capsule], [x, y, z]: [&[f64]; 3], out: Scan<'_>)
 }
 
 /// Where a point meets a chain: the nearest capsule, the parameter along its axis, the unit
-/// direction out to the point, the signed distance and the point's sigma there.
+/// direction out to the point, the signed distance and the point's sigma there (what the
+/// tests read back from a pass; the step reads the pass's arrays).
+#[cfg(test)]
 #[derive(Debug, Clone, Copy)]
 struct Contact {
     link: usize,
@@ -639,42 +642,7 @@ fn refine(
     let mut objective = cost + prior(&verts, &radii);
     let mut mu = 1e-3;
     for _ in 0..prm.iterations {
-        // Each point touches one link's two end vertices and radius: its 7 x 7 block is
-        // summed per link, and the blocks are laid into the normal equations after.
-        let mut blocks = vec![(SMatrix::<f64, 7, 7>::zeros(), SVector::<f64, 7>::zeros()); n];
-        for contact in near.contacts() {
-            // The sigma is held for the step (iteratively reweighted).
-            let (bt, bu, s) = (contact.t, contact.normal, contact.sigma);
-            let r = contact.sdf / s;
-            let (_, w) = huber(r, c);
-            // d(residual)/d(params), scaled by 1/s.
-            let (ta, tb) = (-(1.0 - bt) / s, -bt / s);
-            let jac = SVector::<f64, 7>::from([
-                ta * bu.x,
-                ta * bu.y,
-                ta * bu.z,
-                tb * bu.x,
-                tb * bu.y,
-                tb * bu.z,
-                -1.0 / s,
-            ]);
-            let (hk, gk) = &mut blocks[contact.link];
-            // Symmetric: the lower triangle alone, mirrored when laid in.
-            hk.syger(w, &jac, &jac, 1.0);
-            gk.axpy(w * r, &jac, 1.0);
-        }
-        let mut h = DMatrix::<f64>::zeros(dim, dim);
-        let mut g = DVector::<f64>::zeros(dim);
-        for (k, (hk, gk)) in blocks.iter().enumerate() {
-            let (a0, a1) = (3 * k, 3 * (k + 1));
-            let idx = [a0, a0 + 1, a0 + 2, a1, a1 + 1, a1 + 2, 3 * (n + 1) + k];
-            for (bi, &i) in idx.iter().enumerate() {
-                g[i] += gk[bi];
-                for (bj, &j) in idx.iter().enumerate() {
-                    h[(i, j)] += hk[(bi.max(bj), bi.min(bj))];
-                }
-            }
-        }
+        let (mut h, mut g) = normal_equations(&link_sums(near, c, n), n);
         if let Some(b) = base {
             for (a, off) in (verts[0] - b).iter().enumerate() {
                 g[a] += BASE_WEIGHT * off;
@@ -753,8 +721,8 @@ fn refine(
             .iter()
             .zip(y)
             .zip(z)
-            .zip(near.contacts())
-            .filter(|(_, contact)| contact.link == n - 1)
+            .zip(&near.link)
+            .filter(|(_, link)| **link == n - 1)
             .map(|(((x, y), z), _)| (V::new(*x, *y, *z) - a).dot(&u))
             .fold(f64::NEG_INFINITY, f64::max);
         if farthest.is_finite() && farthest > 0.0 && farthest < len {
@@ -763,6 +731,108 @@ fn refine(
         }
     }
     Fit { verts, radii, cost }
+}
+
+/// Per link, the sums over its points that make up its block of the Gauss–Newton normal
+/// equations (`LinkSums`), from the contacts of the last cost pass in `near`.
+fn link_sums(near: &Nearest, c: f64, n: usize) -> Vec<LinkSums> {
+    let mut sums = vec![[0.0; LINK_SUMS]; n];
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has just been seen to support AVX2, all that the function enables.
+        unsafe { link_sums_avx2(near, c, &mut sums) };
+        return sums;
+    }
+    link_sums_body(near, c, &mut sums);
+    sums
+}
+
+/// `link_sums_body` compiled for AVX2: each point's 32 sums are added four lanes at a time.
+/// Every sum still adds its points in order, so the bits are the baseline build's.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn link_sums_avx2(near: &Nearest, c: f64, sums: &mut [LinkSums]) {
+    link_sums_body(near, c, sums)
+}
+
+/// Number of sums a link's block is built from (`LinkSums`).
+const LINK_SUMS: usize = 32;
+
+/// One link's Gauss–Newton sums over its points. A point at parameter `t` along the link,
+/// with unit normal `u`, signed distance `d` and sigma `s`, has the residual `d / s` and
+/// the Jacobian `(-(1 - t) u, -t u, -1) / s` in (near end, far end, radius); with its Huber
+/// weight `w`, `q = w / s²` and `e = q d`, its share of the block is `q (1 - t)² u uᵀ`,
+/// `q t (1 - t) u uᵀ` and `q t² u uᵀ` (the end points' blocks), `q (1 - t) u` and `q t u`
+/// (against the radius) and `q`, and of the gradient `-e (1 - t) u`, `-e t u` and `-e`.
+/// Laid out as: the three `u uᵀ` blocks (xx, xy, xz, yy, yz, zz each), the four vectors
+/// (`q (1 - t)`, `q t`, `e (1 - t)`, `e t` times `u`), then `q` and `e`. Summing these per
+/// point, rather than a 7 × 7 outer product, is a third of the arithmetic and one division
+/// a point fewer.
+type LinkSums = [f64; LINK_SUMS];
+
+/// `link_sums` for any CPU.
+#[inline(always)]
+fn link_sums_body(near: &Nearest, c: f64, sums: &mut [LinkSums]) {
+    let m = near.link.len();
+    let (link, t, sdf, sigma) = (&near.link[..m], &near.t[..m], &near.sdf[..m], &near.sigma[..m]);
+    let [nx, ny, nz] = &near.normal;
+    let (nx, ny, nz) = (&nx[..m], &ny[..m], &nz[..m]);
+    for i in 0..m {
+        // The sigma is held for the step (iteratively reweighted).
+        let inv = 1.0 / sigma[i];
+        let (_, w) = huber(sdf[i] * inv, c);
+        let q = w * inv * inv;
+        let e = q * sdf[i];
+        let (t, omt) = (t[i], 1.0 - t[i]);
+        let (ux, uy, uz) = (nx[i], ny[i], nz[i]);
+        let uu = [ux * ux, ux * uy, ux * uz, uy * uy, uy * uz, uz * uz];
+        let (a, b, cc) = (q * omt * omt, q * t * omt, q * t * t);
+        let vs = [q * omt, q * t, e * omt, e * t];
+        let Some(acc) = sums.get_mut(link[i]) else { continue };
+        for (j, &f) in [a, b, cc].iter().enumerate() {
+            for (slot, &x) in acc[6 * j..6 * j + 6].iter_mut().zip(&uu) {
+                *slot += f * x;
+            }
+        }
+        for (j, &f) in vs.iter().enumerate() {
+            for (slot, x) in acc[18 + 3 * j..21 + 3 * j].iter_mut().zip([ux, uy, uz]) {
+                *slot += f * x;
+            }
+        }
+        acc[30] += q;
+        acc[31] += e;
+    }
+}
+
+/// The normal equations' matrix and gradient of the data term over `n` links (the vertices'
+/// coordinates, then the radii) from each link's `LinkSums`.
+fn normal_equations(sums: &[LinkSums], n: usize) -> (DMatrix<f64>, DVector<f64>) {
+    let dim = 3 * (n + 1) + n;
+    let mut h = DMatrix::<f64>::zeros(dim, dim);
+    let mut g = DVector::<f64>::zeros(dim);
+    // Where (i, j) of a symmetric 3 x 3 block sits in the sums' six.
+    const SYM: [[usize; 3]; 3] = [[0, 1, 2], [1, 3, 4], [2, 4, 5]];
+    for (k, s) in sums.iter().enumerate().take(n) {
+        let (a0, a1, rad) = (3 * k, 3 * (k + 1), 3 * (n + 1) + k);
+        for i in 0..3 {
+            for j in 0..3 {
+                let at = SYM[i][j];
+                h[(a0 + i, a0 + j)] += s[at];
+                h[(a0 + i, a1 + j)] += s[6 + at];
+                h[(a1 + i, a0 + j)] += s[6 + at];
+                h[(a1 + i, a1 + j)] += s[12 + at];
+            }
+            h[(a0 + i, rad)] += s[18 + i];
+            h[(rad, a0 + i)] += s[18 + i];
+            h[(a1 + i, rad)] += s[21 + i];
+            h[(rad, a1 + i)] += s[21 + i];
+            g[a0 + i] -= s[24 + i];
+            g[a1 + i] -= s[27 + i];
+        }
+        h[(rad, rad)] += s[30];
+        g[rad] -= s[31];
+    }
+    (h, g)
 }
 
 /// `fit`'s chain with one joint taken out (its two links joined, their radii averaged):
@@ -1387,6 +1457,42 @@ mod tests {
             }
             assert_eq!(x.normal, y.normal);
         }
+    }
+
+    #[test]
+    fn the_normal_equations_sum_each_points_weighted_jacobian() {
+        // Against the outer products of each point's Jacobian, in a pass of a chain moved off
+        // its points so that some residuals pass the Huber corner (their weight below 1).
+        let (mut verts, radii, samples) = bent_chain_samples();
+        verts[2].x += 0.02;
+        let cloud = Cloud::new(samples);
+        let c = 2.0;
+        let mut near = Nearest::default();
+        chain_cost_into(&cloud, &verts, &radii, c, &mut near);
+        assert!(near.contacts().any(|p| (p.sdf / p.sigma).abs() > 2.0 * c));
+        let n = radii.len();
+        let dim = 3 * (n + 1) + n;
+        let (h, g) = normal_equations(&link_sums(&near, c, n), n);
+        let (mut want_h, mut want_g) = (DMatrix::<f64>::zeros(dim, dim), DVector::<f64>::zeros(dim));
+        for p in near.contacts() {
+            let r = p.sdf / p.sigma;
+            let (_, w) = huber(r, c);
+            let mut jac = DVector::<f64>::zeros(dim);
+            for a in 0..3 {
+                jac[3 * p.link + a] = -(1.0 - p.t) * p.normal[a] / p.sigma;
+                jac[3 * (p.link + 1) + a] = -p.t * p.normal[a] / p.sigma;
+            }
+            jac[3 * (n + 1) + p.link] = -1.0 / p.sigma;
+            want_h.ger(w, &jac, &jac, 1.0);
+            want_g.axpy(w * r, &jac, 1.0);
+        }
+        assert!((&h - &want_h).norm() <= 1e-12 * want_h.norm(), "{h} against {want_h}");
+        assert!((&g - &want_g).norm() <= 1e-12 * want_g.norm(), "{g} against {want_g}");
+        // The sums the step reads are the baseline build's bits, whichever build ran.
+        let mut plain = vec![[0.0; LINK_SUMS]; n];
+        link_sums_body(&near, c, &mut plain);
+        let bits = |s: &[LinkSums]| s.iter().flatten().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&link_sums(&near, c, n)), bits(&plain));
     }
 
     #[test]
