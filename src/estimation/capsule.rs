@@ -766,8 +766,8 @@ const LINK_SUMS: usize = 32;
 /// (against the radius) and `q`, and of the gradient `-e (1 - t) u`, `-e t u` and `-e`.
 /// Laid out as: the three `u uᵀ` blocks (xx, xy, xz, yy, yz, zz each), the four vectors
 /// (`q (1 - t)`, `q t`, `e (1 - t)`, `e t` times `u`), then `q` and `e`. Summing these per
-/// point, rather than a 7 × 7 outer product, is a third of the arithmetic and one division
-/// a point fewer.
+/// point, rather than a 7 × 7 outer product, takes fewer operations and one division a point
+/// where the Jacobian took four.
 type LinkSums = [f64; LINK_SUMS];
 
 /// `link_sums` for any CPU.
