@@ -642,7 +642,7 @@ fn refine(
     let mut objective = cost + prior(&verts, &radii);
     let mut mu = 1e-3;
     for _ in 0..prm.iterations {
-        let (mut h, mut g) = normal_equations(&link_sums(near, c, n), n);
+        let (mut h, mut g) = normal_equations(&link_sums(near, c, n));
         if let Some(b) = base {
             for (a, off) in (verts[0] - b).iter().enumerate() {
                 g[a] += BASE_WEIGHT * off;
@@ -788,7 +788,7 @@ fn link_sums_body(near: &Nearest, c: f64, sums: &mut [LinkSums]) {
         let uu = [ux * ux, ux * uy, ux * uz, uy * uy, uy * uz, uz * uz];
         let (a, b, cc) = (q * omt * omt, q * t * omt, q * t * t);
         let vs = [q * omt, q * t, e * omt, e * t];
-        let Some(acc) = sums.get_mut(link[i]) else { continue };
+        let acc = &mut sums[link[i]];
         for (j, &f) in [a, b, cc].iter().enumerate() {
             for (slot, &x) in acc[6 * j..6 * j + 6].iter_mut().zip(&uu) {
                 *slot += f * x;
@@ -804,15 +804,16 @@ fn link_sums_body(near: &Nearest, c: f64, sums: &mut [LinkSums]) {
     }
 }
 
-/// The normal equations' matrix and gradient of the data term over `n` links (the vertices'
-/// coordinates, then the radii) from each link's `LinkSums`.
-fn normal_equations(sums: &[LinkSums], n: usize) -> (DMatrix<f64>, DVector<f64>) {
+/// The normal equations' matrix and gradient of the data term (the vertices' coordinates,
+/// then the radii) from each link's `LinkSums`.
+fn normal_equations(sums: &[LinkSums]) -> (DMatrix<f64>, DVector<f64>) {
+    let n = sums.len();
     let dim = 3 * (n + 1) + n;
     let mut h = DMatrix::<f64>::zeros(dim, dim);
     let mut g = DVector::<f64>::zeros(dim);
     // Where (i, j) of a symmetric 3 x 3 block sits in the sums' six.
     const SYM: [[usize; 3]; 3] = [[0, 1, 2], [1, 3, 4], [2, 4, 5]];
-    for (k, s) in sums.iter().enumerate().take(n) {
+    for (k, s) in sums.iter().enumerate() {
         let (a0, a1, rad) = (3 * k, 3 * (k + 1), 3 * (n + 1) + k);
         for i in 0..3 {
             for j in 0..3 {
@@ -1472,7 +1473,7 @@ mod tests {
         assert!(near.contacts().any(|p| (p.sdf / p.sigma).abs() > 2.0 * c));
         let n = radii.len();
         let dim = 3 * (n + 1) + n;
-        let (h, g) = normal_equations(&link_sums(&near, c, n), n);
+        let (h, g) = normal_equations(&link_sums(&near, c, n));
         let (mut want_h, mut want_g) = (DMatrix::<f64>::zeros(dim, dim), DVector::<f64>::zeros(dim));
         for p in near.contacts() {
             let r = p.sdf / p.sigma;
