@@ -11,8 +11,8 @@ use std::process::Command;
 
 use serde::{Deserialize, Serialize};
 
-use crate::bench::full_scene_config;
-use crate::config::MotionKind;
+use crate::bench::full_scene;
+use crate::config::{Config, MotionKind};
 use crate::corpus::generate::sequence_seed;
 use crate::error::{Error, Result};
 use crate::sensor::DepthCamera;
@@ -121,9 +121,9 @@ pub fn bench_cloud_path(dir: &Path, i: usize) -> PathBuf {
 /// Renders the first `frames` full-scene frames that [`crate::bench::run_perception`]
 /// measures (same configuration, seeds and stepping) and writes each organized cloud, with
 /// its per-point sources as `label`, to `dir/frame-00000.pcd` and on, as binary PCD.
-pub fn write_bench_clouds(dir: &Path, frames: usize) -> Result<()> {
+pub fn write_bench_clouds(cfg: &Config, dir: &Path, frames: usize) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    let cfg = full_scene_config();
+    let cfg = full_scene(cfg);
     let intr = DepthCamera::from_config(&cfg.camera, nalgebra::Isometry3::identity()).intrinsics;
     let mut renderer = Renderer::new(intr);
     let mut written = 0usize;

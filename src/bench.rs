@@ -30,6 +30,8 @@ pub struct SimBenchOptions {
     pub exe: Option<PathBuf>,
     /// Sequences of the smaller memory run (the larger runs four times as many).
     pub memory_sequences: u64,
+    /// The configuration file the child generations load, as this run's does.
+    pub config_file: Option<PathBuf>,
 }
 
 impl SimBenchOptions {
@@ -42,6 +44,7 @@ impl SimBenchOptions {
                 parallel_sequences: 16,
                 exe,
                 memory_sequences: 16,
+                config_file: None,
             }
         } else {
             Self {
@@ -50,6 +53,7 @@ impl SimBenchOptions {
                 parallel_sequences: 400,
                 exe,
                 memory_sequences: 200,
+                config_file: None,
             }
         }
     }
@@ -108,18 +112,23 @@ fn percentile(v: &mut [f64], q: f64) -> f64 {
     v[((v.len() - 1) as f64 * q).round() as usize]
 }
 
-/// A configuration with table, wall and clutter switched on: perception's hard case.
+/// The default configuration with table, wall and clutter switched on: perception's hard case.
 pub fn full_scene_config() -> Config {
-    let mut cfg = Config::default();
+    full_scene(&Config::default())
+}
+
+/// `cfg` with table, wall and clutter switched on (six objects), the rest as it says.
+pub fn full_scene(cfg: &Config) -> Config {
+    let mut cfg = cfg.clone();
     cfg.scene.table = true;
     cfg.scene.wall = true;
     cfg.scene.clutter = 6;
     cfg
 }
 
-/// Times full-scene frames; returns (per-frame ms, valid points per frame).
-pub fn time_full_frames(frames: usize) -> Result<(Vec<f64>, Vec<f64>)> {
-    let cfg = full_scene_config();
+/// Times full scenes of `cfg` (`full_scene`); returns (per-frame ms, valid points per frame).
+pub fn time_full_frames(cfg: &Config, frames: usize) -> Result<(Vec<f64>, Vec<f64>)> {
+    let cfg = full_scene(cfg);
     let intr = DepthCamera::from_config(&cfg.camera, nalgebra::Isometry3::identity()).intrinsics;
     let mut renderer = Renderer::new(intr);
     let mut times = Vec::with_capacity(frames);
@@ -138,8 +147,12 @@ pub fn time_full_frames(frames: usize) -> Result<(Vec<f64>, Vec<f64>)> {
     Ok((times, points))
 }
 
-fn memory_run(exe: &Path, dir: &Path, sequences: u64) -> Result<f64> {
-    let out = Command::new(exe)
+fn memory_run(exe: &Path, config_file: Option<&Path>, dir: &Path, sequences: u64) -> Result<f64> {
+    let mut cmd = Command::new(exe);
+    if let Some(file) = config_file {
+        cmd.arg("--config").arg(file);
+    }
+    let out = cmd
         .args(["corpus", "generate", "--json", "--out"])
         .arg(dir)
         .args(["--sequences", &sequences.to_string(), "--seed", "5"])
@@ -163,13 +176,12 @@ fn memory_run(exe: &Path, dir: &Path, sequences: u64) -> Result<f64> {
         .ok_or_else(|| fail("child reported no peak_rss_bytes".into()))
 }
 
-/// Runs the simulator benchmark.
-pub fn run_sim(opts: &SimBenchOptions, progress: &dyn Fn(&str)) -> Result<SimBench> {
+/// Runs the simulator benchmark under `cfg` (full scenes: `full_scene` of it).
+pub fn run_sim(cfg: &Config, opts: &SimBenchOptions, progress: &dyn Fn(&str)) -> Result<SimBench> {
     progress("full-scene frames");
-    let (mut full, mut points) = time_full_frames(opts.full_frames)?;
+    let (mut full, mut points) = time_full_frames(cfg, opts.full_frames)?;
 
     progress("corpus frames, one core");
-    let cfg = Config::default();
     let intr = DepthCamera::from_config(&cfg.camera, nalgebra::Isometry3::identity()).intrinsics;
     let mut renderer = Renderer::new(intr);
     let mut skeletoniser = Skeletoniser::new(cfg.skeleton.clone());
@@ -223,8 +235,9 @@ pub fn run_sim(opts: &SimBenchOptions, progress: &dyn Fn(&str)) -> Result<SimBen
     let memory = match (&report, &opts.exe) {
         (Ok(_), Some(exe)) => {
             progress("peak memory at two corpus sizes");
-            let small = memory_run(exe, &scratch.join("mem-small"), opts.memory_sequences);
-            let large = memory_run(exe, &scratch.join("mem-large"), opts.memory_sequences * 4);
+            let config_file = opts.config_file.as_deref();
+            let small = memory_run(exe, config_file, &scratch.join("mem-small"), opts.memory_sequences);
+            let large = memory_run(exe, config_file, &scratch.join("mem-large"), opts.memory_sequences * 4);
             match (small, large) {
                 (Ok(s), Ok(l)) => Some(Ok(MemoryFigures {
                     small_sequences: opts.memory_sequences,
@@ -306,9 +319,9 @@ pub struct PerceptionBench {
     pub open3d: Option<crate::baseline::Open3dFigures>,
 }
 
-/// Runs perception over simulated full scenes whose truth is known.
-pub fn run_perception(frames: usize) -> Result<PerceptionBench> {
-    let cfg = full_scene_config();
+/// Runs perception over simulated full scenes of `cfg` (`full_scene`) whose truth is known.
+pub fn run_perception(cfg: &Config, frames: usize) -> Result<PerceptionBench> {
+    let cfg = full_scene(cfg);
     let intr = DepthCamera::from_config(&cfg.camera, nalgebra::Isometry3::identity()).intrinsics;
     let mut renderer = Renderer::new(intr);
     let mut skeletoniser = Skeletoniser::new(cfg.skeleton.clone());
@@ -368,11 +381,11 @@ pub fn run_perception(frames: usize) -> Result<PerceptionBench> {
 
 /// morph's perception figures and Open3D's on the same clouds, in one run
 /// (`scripts/install-open3d.sh` installs Open3D).
-pub fn run_perception_vs_open3d(frames: usize) -> Result<PerceptionBench> {
+pub fn run_perception_vs_open3d(cfg: &Config, frames: usize) -> Result<PerceptionBench> {
     let dir = std::env::temp_dir().join(format!("morph-open3d-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    crate::baseline::write_bench_clouds(&dir, frames)?;
-    let mut bench = run_perception(frames);
+    crate::baseline::write_bench_clouds(cfg, &dir, frames)?;
+    let mut bench = run_perception(cfg, frames);
     let open3d = crate::baseline::run_open3d(&dir);
     let _ = std::fs::remove_dir_all(&dir);
     if let Ok(b) = &mut bench {

@@ -436,8 +436,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
         }
         Command::Bench(BenchCommand::Sim { json, quick }) => {
             let exe = std::env::current_exe().ok();
-            let opts = morph::bench::SimBenchOptions::new(quick, exe);
-            let bench = morph::bench::run_sim(&opts, &|stage| {
+            let mut opts = morph::bench::SimBenchOptions::new(quick, exe);
+            opts.config_file = cli.config.clone();
+            let bench = morph::bench::run_sim(&cfg, &opts, &|stage| {
                 if !json {
                     eprintln!("measuring {stage}...");
                 }
@@ -457,9 +458,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             arms,
             topic,
         }) => {
-            let mut scene = morph::bench::full_scene_config();
-            scene.chain = cfg.chain.clone();
-            scene.camera = cfg.camera.clone();
+            let scene = morph::bench::full_scene(&cfg);
             let truth = morph::sim::export::export(&scene, &out, format, frames, seed, arms, &topic)?;
             println!(
                 "{}: {} frames, {} arm(s), truth in truth.json",
@@ -634,9 +633,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
         }
         Command::Bench(BenchCommand::Perception { json, frames, open3d }) => {
             let bench = if open3d {
-                morph::bench::run_perception_vs_open3d(frames)?
+                morph::bench::run_perception_vs_open3d(&cfg, frames)?
             } else {
-                morph::bench::run_perception(frames)?
+                morph::bench::run_perception(&cfg, frames)?
             };
             if json {
                 println!("{}", serde_json::to_string_pretty(&bench)?);

@@ -22,7 +22,7 @@ fn open3d_available() -> Result<(), String> {
 #[test]
 fn bench_clouds_round_trip_and_open3d_reports_sane_figures() {
     let dir = tempfile::tempdir().unwrap();
-    write_bench_clouds(dir.path(), 3).unwrap();
+    write_bench_clouds(&morph::config::Config::default(), dir.path(), 3).unwrap();
 
     let mut names: Vec<_> = std::fs::read_dir(dir.path())
         .unwrap()

@@ -173,9 +173,36 @@ fn observe_names_bad_inputs() {
 #[test]
 fn segmentation_meets_its_figures_on_seeded_scenes() {
     // The same measurement as `morph bench perception`, on 30 frames of 6 scenes.
-    let b = morph::bench::run_perception(30).unwrap();
+    let b = morph::bench::run_perception(&Config::default(), 30).unwrap();
     assert!(b.arm_recall >= 0.99, "arm recall {}", b.arm_recall);
     assert!(b.clutter_rejection >= 0.99, "clutter rejection {}", b.clutter_rejection);
+}
+
+#[test]
+fn the_benchmarks_render_the_configuration_they_are_given() {
+    // `morph --config F bench perception` (and `bench sim`) must measure F's camera, not the
+    // default's: the same field of view at half the resolution has a quarter of the pixels.
+    let mut half = Config::default();
+    let c = &mut half.camera;
+    (c.width, c.height) = (c.width / 2, c.height / 2);
+    (c.fx, c.fy, c.cx, c.cy) = (c.fx / 2.0, c.fy / 2.0, c.cx / 2.0, c.cy / 2.0);
+    let points = |cfg: &Config| {
+        let b = morph::bench::run_perception(cfg, 5).unwrap();
+        let (_, full) = morph::bench::time_full_frames(cfg, 5).unwrap();
+        (b.points_median, full.iter().sum::<f64>() / full.len() as f64)
+    };
+    let (default_bench, default_full) = points(&Config::default());
+    let (half_bench, half_full) = points(&half);
+    for (what, d, h) in [
+        ("perception", default_bench, half_bench),
+        ("full frames", default_full, half_full),
+    ] {
+        assert!(d > 1000.0, "{what}: {d} points at the default resolution");
+        assert!(
+            h > 0.15 * d && h < 0.35 * d,
+            "{what}: {h} points at half resolution against {d}"
+        );
+    }
 }
 
 #[test]
