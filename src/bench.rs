@@ -188,8 +188,8 @@ pub fn run_sim(cfg: &Config, opts: &SimBenchOptions, progress: &dyn Fn(&str)) ->
     let mut arm = Vec::new();
     let mut skel = Vec::new();
     for s in 0..opts.corpus_sequences {
-        let setup = SequenceSetup::draw(&cfg, sequence_seed(7, s as u64), None, MotionKind::Paper)?;
-        let mut sim = SequenceSim::new(&cfg, setup, s as u64);
+        let setup = SequenceSetup::draw(cfg, sequence_seed(7, s as u64), None, MotionKind::Paper)?;
+        let mut sim = SequenceSim::new(cfg, setup, s as u64);
         skeletoniser.reset();
         for _ in 0..100 {
             let t = Instant::now();
@@ -201,7 +201,7 @@ pub fn run_sim(cfg: &Config, opts: &SimBenchOptions, progress: &dyn Fn(&str)) ->
             std::hint::black_box(sk);
         }
     }
-    let mut recorder = Recorder::new(&cfg);
+    let mut recorder = Recorder::new(cfg);
     let t = Instant::now();
     for s in 0..opts.corpus_sequences as u64 {
         let spec = SequenceSpec {
@@ -212,7 +212,7 @@ pub fn run_sim(cfg: &Config, opts: &SimBenchOptions, progress: &dyn Fn(&str)) ->
             frames: 100,
             clouds: false,
         };
-        std::hint::black_box(recorder.record(&cfg, spec)?);
+        std::hint::black_box(recorder.record(cfg, spec)?);
     }
     let corpus_frame_ms_per_core = t.elapsed().as_secs_f64() * 1e3 / (opts.corpus_sequences as f64 * 100.0);
 
@@ -231,7 +231,7 @@ pub fn run_sim(cfg: &Config, opts: &SimBenchOptions, progress: &dyn Fn(&str)) ->
         shard_size: (opts.parallel_sequences / 16).clamp(1, cfg.corpus.shard_size as u64) as u32,
         jobs: None,
     };
-    let report = generate(&cfg, &gen_opts, &|_| {});
+    let report = generate(cfg, &gen_opts, &|_| {});
     let memory = match (&report, &opts.exe) {
         (Ok(_), Some(exe)) => {
             progress("peak memory at two corpus sizes");
