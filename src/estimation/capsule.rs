@@ -642,7 +642,7 @@ fn refine(
     let mut objective = cost + prior(&verts, &radii);
     let mut mu = 1e-3;
     for _ in 0..prm.iterations {
-        let (mut h, mut g) = normal_equations(&link_sums(near, c, n));
+        let (mut h, mut g) = normal_equations(&link_sums(near, c));
         if let Some(b) = base {
             for (a, off) in (verts[0] - b).iter().enumerate() {
                 g[a] += BASE_WEIGHT * off;
@@ -734,9 +734,10 @@ fn refine(
 }
 
 /// Per link, the sums over its points that make up its block of the Gauss–Newton normal
-/// equations (`LinkSums`), from the contacts of the last cost pass in `near`.
-fn link_sums(near: &Nearest, c: f64, n: usize) -> Vec<LinkSums> {
-    let mut sums = vec![[0.0; LINK_SUMS]; n];
+/// equations (`LinkSums`), from the contacts of the last cost pass in `near` (one entry per
+/// capsule of the chain that pass searched).
+fn link_sums(near: &Nearest, c: f64) -> Vec<LinkSums> {
+    let mut sums = vec![[0.0; LINK_SUMS]; near.caps.len()];
     #[cfg(target_arch = "x86_64")]
     if std::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU has just been seen to support AVX2, all that the function enables.
@@ -1473,7 +1474,7 @@ mod tests {
         assert!(near.contacts().any(|p| (p.sdf / p.sigma).abs() > 2.0 * c));
         let n = radii.len();
         let dim = 3 * (n + 1) + n;
-        let (h, g) = normal_equations(&link_sums(&near, c, n));
+        let (h, g) = normal_equations(&link_sums(&near, c));
         let (mut want_h, mut want_g) = (DMatrix::<f64>::zeros(dim, dim), DVector::<f64>::zeros(dim));
         for p in near.contacts() {
             let r = p.sdf / p.sigma;
@@ -1493,7 +1494,7 @@ mod tests {
         let mut plain = vec![[0.0; LINK_SUMS]; n];
         link_sums_body(&near, c, &mut plain);
         let bits = |s: &[LinkSums]| s.iter().flatten().map(|x| x.to_bits()).collect::<Vec<_>>();
-        assert_eq!(bits(&link_sums(&near, c, n)), bits(&plain));
+        assert_eq!(bits(&link_sums(&near, c)), bits(&plain));
     }
 
     #[test]
