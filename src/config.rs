@@ -43,6 +43,9 @@ pub struct Config {
     pub capsule: CapsuleConfig,
 }
 
+/// Most frames the capsule estimator keeps to refit (`CapsuleConfig::backfill_frames`).
+pub const MAX_BACKFILL_FRAMES: usize = 1800;
+
 /// Parameters of the capsule-chain estimator (a chain of capsules fitted to every frame).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -70,6 +73,11 @@ pub struct CapsuleConfig {
     pub temperature: f64,
     /// Share of sequences in which the fit fails wholesale and says nothing.
     pub failure_share: f64,
+    /// Frames kept to refit when a count finds a better basin (0: none kept).
+    pub backfill_frames: usize,
+    /// How far a count's frame must rise against the frame's best, or a fresh start beat
+    /// its last chain's, to refit the frames kept, nats.
+    pub backfill_jump_nats: f64,
 }
 
 impl Default for CapsuleConfig {
@@ -839,6 +847,16 @@ impl Config {
         check((0.0..1.0).contains(&c.failure_share), || {
             format!("capsule.failure_share = {}: must lie in [0, 1)", c.failure_share)
         })?;
+        check(c.backfill_jump_nats.is_finite() && c.backfill_jump_nats >= 0.0, || {
+            format!("capsule.backfill_jump_nats = {}: must be >= 0", c.backfill_jump_nats)
+        })?;
+        // Each kept frame holds max_points points of eight f64 fields.
+        check(c.backfill_frames <= MAX_BACKFILL_FRAMES, || {
+            format!(
+                "capsule.backfill_frames = {}: at most {MAX_BACKFILL_FRAMES} (a minute at 30 Hz)",
+                c.backfill_frames
+            )
+        })?;
         Ok(())
     }
 }
@@ -882,11 +900,21 @@ mod tests {
             ("spill_dip = 0.2", "spill_dip = -0.2", "geometric.spill_dip"),
             ("bin_m = 0.01", "bin_m = 1e-9", "geometric.bin_m"),
             ("smooth_m = 0.02", "smooth_m = 1e30", "geometric.smooth_m"),
-            ("joint_penalty = 6.0", "joint_penalty = 0.0", "capsule.joint_penalty"),
+            ("joint_penalty = 7.0", "joint_penalty = 0.0", "capsule.joint_penalty"),
             (
-                "frame_floor_nats = 30.0",
+                "frame_floor_nats = 20.0",
                 "frame_floor_nats = -1.0",
                 "capsule.frame_floor_nats",
+            ),
+            (
+                "backfill_jump_nats = 5.0",
+                "backfill_jump_nats = nan",
+                "capsule.backfill_jump_nats",
+            ),
+            (
+                "backfill_frames = 100",
+                "backfill_frames = 100000",
+                "capsule.backfill_frames",
             ),
             (
                 "lateral_sigma_rad = 0.0022",

@@ -50,8 +50,8 @@ struct Fit {
 }
 
 /// One count's record: its last fit (the next frame's start), the summed cost (read only by
-/// the debug log, which the offline calibration in docs/experiments.md parses), the summed
-/// per-frame evidence, the link lengths of the last `LENGTH_HISTORY` fits and its joints.
+/// the debug log), the summed per-frame evidence (a refitted frame's at its refit), the
+/// link lengths of the last `LENGTH_HISTORY` fits and its joints.
 #[derive(Debug, Clone, Default)]
 struct Track {
     last: Option<Fit>,
@@ -73,6 +73,17 @@ struct JointRecord {
     frames: u32,
 }
 
+/// A frame kept for refitting: its points, what held its fits, and each count's cost there
+/// (as scored: a count with no fit carries the next smaller count's).
+#[derive(Debug, Clone)]
+struct KeptFrame {
+    index: usize,
+    cloud: Cloud,
+    base: Option<V>,
+    reach: f64,
+    costs: Vec<f64>,
+}
+
 /// Training-free estimator that fits a capsule chain per count to every frame.
 #[derive(Debug, Clone)]
 pub struct CapsuleEstimator {
@@ -87,6 +98,12 @@ pub struct CapsuleEstimator {
     /// Cost-pass buffers kept across frames (sized once, not allocated and filled per fit):
     /// the two a fit swaps between; the merge search, run before its fit, uses the first.
     fit_scratch: [Nearest; 2],
+    /// The last `backfill_frames` frames, oldest first: a count that finds a better basin
+    /// refits them from its new chain, so that frames its old basin lost are not held
+    /// against it for good.
+    kept: VecDeque<KeptFrame>,
+    /// Each count's last frame's evidence less that frame's best.
+    gaps: Vec<f64>,
 }
 
 impl CapsuleEstimator {
@@ -104,7 +121,56 @@ impl CapsuleEstimator {
             tracks: vec![Track::default(); (max_links - min_links + 1) as usize],
             contacts: Contacts::default(),
             fit_scratch: Default::default(),
+            kept: VecDeque::new(),
+            gaps: Vec::new(),
         }
+    }
+
+    /// Refits count `i` on the kept frames, newest first, from its chain of this frame
+    /// (`verts`, `radii`), while each refit beats the cost that frame recorded; each frame
+    /// it beats is rescored for every count, and the evidence moves by the difference.
+    fn backfill(&mut self, i: usize, mut verts: Vec<V>, mut radii: Vec<f64>) {
+        let prm = &self.cfg;
+        let (min_links, penalty, floor) = (self.min_links, prm.joint_penalty, prm.frame_floor_nats);
+        let mut refitted = 0;
+        let mut gained = 0.0;
+        for kept in self.kept.iter_mut().rev() {
+            let fit = refine(
+                &kept.cloud,
+                verts,
+                radii,
+                kept.base,
+                kept.reach,
+                prm,
+                &mut self.fit_scratch,
+            );
+            // Strictly better by more than the convergence slack, or the refits wander.
+            if fit.cost >= kept.costs[i] - 1.0 {
+                break;
+            }
+            let before = frame_evidence(&frame_scores(&kept.costs, min_links, penalty), floor);
+            gained += kept.costs[i] - fit.cost;
+            kept.costs[i] = fit.cost;
+            let after = frame_evidence(&frame_scores(&kept.costs, min_links, penalty), floor);
+            for ((track, a), b) in self.tracks.iter_mut().zip(after).zip(before) {
+                track.evidence += a - b;
+            }
+            trace_costs("refit", kept.index, &kept.costs);
+            refitted += 1;
+            (verts, radii) = (fit.verts, fit.radii);
+        }
+        tracing::debug!(
+            "capsule backfill {} links: {refitted} frames, {gained:.1} nats",
+            min_links as usize + i
+        );
+    }
+}
+
+/// Traces a frame's costs per count, for rescoring offline (docs/experiments.md).
+fn trace_costs(what: &str, index: usize, costs: &[f64]) {
+    if tracing::enabled!(tracing::Level::TRACE) {
+        let c: Vec<String> = costs.iter().map(|c| format!("{c:.3}")).collect();
+        tracing::trace!("capsule {what} {index} costs {}", c.join(" "));
     }
 }
 
@@ -979,6 +1045,7 @@ impl Estimator for CapsuleEstimator {
         // found is not lost to the smaller count's search; the polyline start only where
         // one of those two is missing (the most links; the first frame).
         let mut fits: Vec<Option<Fit>> = vec![None; self.tracks.len()];
+        let mut escaped = vec![f64::NEG_INFINITY; self.tracks.len()];
         for (i, track) in self.tracks.iter().enumerate().rev() {
             let n = self.min_links as usize + i;
             let mut starts_n: Vec<Fit> = Vec::new();
@@ -995,6 +1062,7 @@ impl Estimator for CapsuleEstimator {
                     &mut self.fit_scratch,
                 ));
             }
+            let fresh = starts_n.len();
             if let Some(last) = &track.last {
                 starts_n.push(refine(
                     &reached,
@@ -1011,6 +1079,15 @@ impl Estimator for CapsuleEstimator {
             {
                 starts_n.push(refine(&reached, verts, radii, base, reach, prm, &mut self.fit_scratch));
             }
+            // How far another start beat the last chain's: a jump out of its basin.
+            if track.last.is_some() {
+                let warm = starts_n[fresh].cost;
+                let other = (starts_n.iter().enumerate())
+                    .filter(|(k, _)| *k != fresh)
+                    .map(|(_, f)| f.cost)
+                    .fold(f64::INFINITY, f64::min);
+                escaped[i] = warm - other;
+            }
             // None: too few centre-curve points for this many links.
             fits[i] = starts_n.into_iter().min_by(|a, b| a.cost.total_cmp(&b.cost));
         }
@@ -1019,6 +1096,14 @@ impl Estimator for CapsuleEstimator {
             return;
         };
         self.frames += 1;
+        let (keep, jump) = (prm.backfill_frames, prm.backfill_jump_nats);
+        let chains: Vec<Option<(Vec<V>, Vec<f64>)>> = if keep > 0 {
+            fits.iter()
+                .map(|f| f.as_ref().map(|f| (f.verts.clone(), f.radii.clone())))
+                .collect()
+        } else {
+            Vec::new()
+        };
         let mut costs = Vec::with_capacity(self.tracks.len());
         for (track, fit) in self.tracks.iter_mut().zip(fits) {
             // A count with too few centre-curve points for its joints fits as well as the
@@ -1046,17 +1131,38 @@ impl Estimator for CapsuleEstimator {
             note_joints(&mut track.joints, &best.verts, frame.index as u32);
             track.last = Some(best);
         }
+        trace_costs("frame", frame.index, &costs);
         let scores = frame_scores(&costs, self.min_links, prm.joint_penalty);
-        for (track, score) in self
-            .tracks
-            .iter_mut()
-            .zip(frame_evidence(&scores, prm.frame_floor_nats))
-        {
+        let evidence = frame_evidence(&scores, prm.frame_floor_nats);
+        for (track, score) in self.tracks.iter_mut().zip(&evidence) {
             track.evidence += score;
         }
-        for (track, cost) in self.tracks.iter_mut().zip(costs) {
+        for (track, cost) in self.tracks.iter_mut().zip(&costs) {
             track.cost_sum += cost;
         }
+        if keep == 0 {
+            return;
+        }
+        let best = evidence.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let gaps: Vec<f64> = evidence.iter().map(|e| e - best).collect();
+        for (i, chain) in chains.into_iter().enumerate() {
+            let Some((verts, radii)) = chain else { continue };
+            let rose = gaps[i] - self.gaps.get(i).copied().unwrap_or(0.0);
+            if rose > jump || escaped[i] > jump {
+                self.backfill(i, verts, radii);
+            }
+        }
+        self.gaps = gaps;
+        if self.kept.len() == keep {
+            self.kept.pop_front();
+        }
+        self.kept.push_back(KeptFrame {
+            index: frame.index,
+            cloud: reached,
+            base,
+            reach,
+            costs,
+        });
     }
 
     fn estimate(&self) -> Estimate {
@@ -1598,6 +1704,47 @@ mod tests {
             }
             let dr = (sdf(&a, &b, r + h) - sdf(&a, &b, r - h)) / (2.0 * h);
             assert!((dr + 1.0).abs() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn frames_lost_to_a_failed_fit_are_refitted_from_the_counts_better_chain() {
+        let (lengths, bends) = (vec![0.4, 0.3, 0.25], vec![0.8, -0.9]);
+        let mut est = estimator();
+        for f in 0..6 {
+            observe(&mut est, f, &tube(&corners(&lengths, &bends, f), 0.03));
+        }
+        let (pen, floor) = (est.cfg.joint_penalty, est.cfg.frame_floor_nats);
+        let rescore = |costs: &[f64]| frame_evidence(&frame_scores(costs, 2, pen), floor);
+        // Three links (the truth); its newest three frames as if their fits had failed, 500
+        // nats worse, and the evidence as those frames would then have read.
+        let i = 1;
+        let honest: Vec<f64> = est.tracks.iter().map(|t| t.evidence).collect();
+        let recorded: Vec<f64> = est.kept.iter().map(|k| k.costs[i]).collect();
+        let n = est.kept.len();
+        assert_eq!(n, 6);
+        for kept in est.kept.iter_mut().skip(n - 3) {
+            let before = rescore(&kept.costs);
+            kept.costs[i] += 500.0;
+            for ((t, a), b) in est.tracks.iter_mut().zip(rescore(&kept.costs)).zip(before) {
+                t.evidence += a - b;
+            }
+        }
+        assert!(est.tracks[i].evidence < honest[i] - 2.0 * floor, "{:?}", est.tracks[i]);
+        let Some(last) = est.tracks[i].last.clone() else {
+            panic!("no three-link fit")
+        };
+        est.backfill(i, last.verts, last.radii);
+        for (k, (kept, r)) in est.kept.iter().zip(&recorded).enumerate() {
+            if k < n - 3 {
+                // The walk stops at the first frame it cannot better: older ones stand.
+                assert_eq!(kept.costs[i], *r, "frame {k}");
+            } else {
+                assert!(kept.costs[i] < r + 1.0, "frame {k}: {} against {r}", kept.costs[i]);
+            }
+        }
+        for (t, h) in est.tracks.iter().zip(&honest) {
+            assert!((t.evidence - h).abs() < 3.0, "{} against {h}", t.evidence);
         }
     }
 
