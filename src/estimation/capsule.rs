@@ -40,6 +40,10 @@ const REACH_WEIGHT: f64 = 1.0 / (0.01 * 0.01);
 /// Levenberg–Marquardt stops after a step that lowers the objective by less than this,
 /// nats (a frame's cost is a few hundred; counts are told apart by several).
 const CONVERGED_NATS: f64 = 0.01;
+/// A refit must beat what a kept frame recorded by this much to replace it, nats: the walk
+/// back stops at the first frame the new chain does not clearly better, rather than run on
+/// through frames that gain a rounding's worth (a frame's cost is a few hundred).
+const REFIT_GAIN_NATS: f64 = 1.0;
 
 /// One frame's chain for one count: vertices base..tip and a radius per link.
 #[derive(Debug, Clone)]
@@ -144,8 +148,7 @@ impl CapsuleEstimator {
                 prm,
                 &mut self.fit_scratch,
             );
-            // Strictly better by more than the convergence slack, or the refits wander.
-            if fit.cost >= kept.costs[i] - 1.0 {
+            if fit.cost >= kept.costs[i] - REFIT_GAIN_NATS {
                 break;
             }
             let before = frame_evidence(&frame_scores(&kept.costs, min_links, penalty), floor);
