@@ -43,8 +43,9 @@ pub struct Config {
     pub capsule: CapsuleConfig,
 }
 
-/// Most frames the capsule estimator keeps to refit (`CapsuleConfig::backfill_frames`).
-pub const MAX_BACKFILL_FRAMES: usize = 1800;
+/// Most points the capsule estimator keeps to refit (`CapsuleConfig::backfill_frames` times
+/// `max_points`).
+pub const MAX_KEPT_POINTS: usize = 1800 * 800;
 
 /// Parameters of the capsule-chain estimator (a chain of capsules fitted to every frame).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -851,12 +852,16 @@ impl Config {
             format!("capsule.backfill_jump_nats = {}: must be >= 0", c.backfill_jump_nats)
         })?;
         // Each kept frame holds max_points points of eight f64 fields.
-        check(c.backfill_frames <= MAX_BACKFILL_FRAMES, || {
-            format!(
-                "capsule.backfill_frames = {}: at most {MAX_BACKFILL_FRAMES} (a minute at 30 Hz)",
-                c.backfill_frames
-            )
-        })?;
+        check(
+            c.backfill_frames.saturating_mul(c.max_points) <= MAX_KEPT_POINTS,
+            || {
+                format!(
+                    "capsule.backfill_frames = {} at max_points = {}: at most {MAX_KEPT_POINTS} points \
+                 kept (a minute at 30 Hz of 800, about 92 MB)",
+                    c.backfill_frames, c.max_points
+                )
+            },
+        )?;
         Ok(())
     }
 }

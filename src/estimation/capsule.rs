@@ -1065,7 +1065,7 @@ impl Estimator for CapsuleEstimator {
                     &mut self.fit_scratch,
                 ));
             }
-            let fresh = starts_n.len();
+            let warm_at = starts_n.len();
             if let Some(last) = &track.last {
                 starts_n.push(refine(
                     &reached,
@@ -1082,11 +1082,12 @@ impl Estimator for CapsuleEstimator {
             {
                 starts_n.push(refine(&reached, verts, radii, base, reach, prm, &mut self.fit_scratch));
             }
-            // How far another start beat the last chain's: a jump out of its basin.
+            // How far another start (merged or polyline) beat the last chain's: a jump out
+            // of its basin.
             if track.last.is_some() {
-                let warm = starts_n[fresh].cost;
+                let warm = starts_n[warm_at].cost;
                 let other = (starts_n.iter().enumerate())
-                    .filter(|(k, _)| *k != fresh)
+                    .filter(|(k, _)| *k != warm_at)
                     .map(|(_, f)| f.cost)
                     .fold(f64::INFINITY, f64::min);
                 escaped[i] = warm - other;
@@ -1748,6 +1749,51 @@ mod tests {
         }
         for (t, h) in est.tracks.iter().zip(&honest) {
             assert!((t.evidence - h).abs() < 3.0, "{} against {h}", t.evidence);
+        }
+    }
+
+    #[test]
+    fn a_count_thrown_out_of_its_basin_refits_the_frames_it_lost_when_it_jumps_back() {
+        let (lengths, bends) = (vec![0.4, 0.3, 0.25], vec![0.8, -0.9]);
+        let mut est = estimator();
+        for f in 0..6 {
+            observe(&mut est, f, &tube(&corners(&lengths, &bends, f), 0.03));
+        }
+        let (pen, floor) = (est.cfg.joint_penalty, est.cfg.frame_floor_nats);
+        let rescore = |costs: &[f64]| frame_evidence(&frame_scores(costs, 2, pen), floor);
+        // Three links lost its last three frames (500 nats worse, as the evidence read them)
+        // and its chain: its last chain now lies folded 2 m off, so this frame's merged
+        // start beats it, and the frames it lost are refitted from the chain it finds.
+        let i = 1;
+        let mut honest = est.clone();
+        let recorded: Vec<f64> = est.kept.iter().map(|k| k.costs[i]).collect();
+        let n = est.kept.len();
+        for kept in est.kept.iter_mut().skip(n - 3) {
+            let before = rescore(&kept.costs);
+            kept.costs[i] += 500.0;
+            for ((t, a), b) in est.tracks.iter_mut().zip(rescore(&kept.costs)).zip(before) {
+                t.evidence += a - b;
+            }
+        }
+        assert!(est.tracks[i].evidence < honest.tracks[i].evidence - 2.0 * floor);
+        let Some(last) = est.tracks[i].last.as_mut() else {
+            panic!("no three-link fit")
+        };
+        last.verts = (0..4).map(|k| V::new(2.0, 0.5 * k as f64, 0.0)).collect();
+        let frame = tube(&corners(&lengths, &bends, 6), 0.03);
+        observe(&mut est, 6, &frame);
+        observe(&mut honest, 6, &frame);
+        for (k, (kept, r)) in est.kept.iter().zip(&recorded).enumerate().skip(n - 3) {
+            assert!(kept.costs[i] < r + 1.0, "frame {k}: {} against {r}", kept.costs[i]);
+        }
+        // Every count's evidence as if nothing had been lost.
+        for (t, h) in est.tracks.iter().zip(&honest.tracks) {
+            assert!(
+                (t.evidence - h.evidence).abs() < 3.0,
+                "{} against {}",
+                t.evidence,
+                h.evidence
+            );
         }
     }
 
