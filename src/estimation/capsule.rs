@@ -1711,90 +1711,90 @@ mod tests {
         }
     }
 
-    #[test]
-    fn frames_lost_to_a_failed_fit_are_refitted_from_the_counts_better_chain() {
-        let (lengths, bends) = (vec![0.4, 0.3, 0.25], vec![0.8, -0.9]);
+    /// The three-link arm of the refit tests, watched for six frames.
+    const REFIT_ARM: ([f64; 3], [f64; 2]) = ([0.4, 0.3, 0.25], [0.8, -0.9]);
+
+    /// An estimator that watched `REFIT_ARM` for six frames, then lost count `i`'s newest
+    /// three kept frames: their costs 500 nats worse and the evidence as they would then
+    /// have read. Also the costs it had recorded for `i`.
+    fn with_three_frames_lost(i: usize) -> (CapsuleEstimator, Vec<f64>) {
+        let (lengths, bends) = REFIT_ARM;
         let mut est = estimator();
         for f in 0..6 {
             observe(&mut est, f, &tube(&corners(&lengths, &bends, f), 0.03));
         }
         let (pen, floor) = (est.cfg.joint_penalty, est.cfg.frame_floor_nats);
         let rescore = |costs: &[f64]| frame_evidence(&frame_scores(costs, 2, pen), floor);
-        // Three links (the truth); its newest three frames as if their fits had failed, 500
-        // nats worse, and the evidence as those frames would then have read.
-        let i = 1;
-        let honest: Vec<f64> = est.tracks.iter().map(|t| t.evidence).collect();
         let recorded: Vec<f64> = est.kept.iter().map(|k| k.costs[i]).collect();
-        let n = est.kept.len();
-        assert_eq!(n, 6);
-        for kept in est.kept.iter_mut().skip(n - 3) {
+        let honest = est.tracks[i].evidence;
+        assert_eq!(est.kept.len(), 6);
+        for kept in est.kept.iter_mut().skip(3) {
             let before = rescore(&kept.costs);
             kept.costs[i] += 500.0;
             for ((t, a), b) in est.tracks.iter_mut().zip(rescore(&kept.costs)).zip(before) {
                 t.evidence += a - b;
             }
         }
-        assert!(est.tracks[i].evidence < honest[i] - 2.0 * floor, "{:?}", est.tracks[i]);
-        let Some(last) = est.tracks[i].last.clone() else {
-            panic!("no three-link fit")
-        };
-        est.backfill(i, last.verts, last.radii);
-        for (k, (kept, r)) in est.kept.iter().zip(&recorded).enumerate() {
-            if k < n - 3 {
-                // The walk stops at the first frame it cannot better: older ones stand.
-                assert_eq!(kept.costs[i], *r, "frame {k}");
-            } else {
-                assert!(kept.costs[i] < r + 1.0, "frame {k}: {} against {r}", kept.costs[i]);
-            }
+        assert!(est.tracks[i].evidence < honest - 2.0 * floor, "{:?}", est.tracks[i]);
+        (est, recorded)
+    }
+
+    /// Count `i`'s costs in the lost frames are back within a nat of what they recorded.
+    fn assert_lost_frames_refitted(est: &CapsuleEstimator, i: usize, recorded: &[f64]) {
+        for (k, (kept, r)) in est.kept.iter().zip(recorded).enumerate().skip(3) {
+            assert!(kept.costs[i] < r + 1.0, "frame {k}: {} against {r}", kept.costs[i]);
         }
-        for (t, h) in est.tracks.iter().zip(&honest) {
+    }
+
+    /// Every count's evidence in `est` within 3 nats of `honest`'s.
+    fn assert_evidence_as(est: &CapsuleEstimator, honest: &[f64]) {
+        for (t, h) in est.tracks.iter().zip(honest) {
             assert!((t.evidence - h).abs() < 3.0, "{} against {h}", t.evidence);
         }
     }
 
     #[test]
-    fn a_count_thrown_out_of_its_basin_refits_the_frames_it_lost_when_it_jumps_back() {
-        let (lengths, bends) = (vec![0.4, 0.3, 0.25], vec![0.8, -0.9]);
-        let mut est = estimator();
-        for f in 0..6 {
-            observe(&mut est, f, &tube(&corners(&lengths, &bends, f), 0.03));
-        }
-        let (pen, floor) = (est.cfg.joint_penalty, est.cfg.frame_floor_nats);
-        let rescore = |costs: &[f64]| frame_evidence(&frame_scores(costs, 2, pen), floor);
-        // Three links lost its last three frames (500 nats worse, as the evidence read them)
-        // and its chain: its last chain now lies folded 2 m off, so this frame's merged
-        // start beats it, and the frames it lost are refitted from the chain it finds.
+    fn frames_lost_to_a_failed_fit_are_refitted_from_the_counts_better_chain() {
+        // Three links (the truth), refitted from its own last chain.
         let i = 1;
-        let mut honest = est.clone();
-        let recorded: Vec<f64> = est.kept.iter().map(|k| k.costs[i]).collect();
-        let n = est.kept.len();
-        for kept in est.kept.iter_mut().skip(n - 3) {
-            let before = rescore(&kept.costs);
-            kept.costs[i] += 500.0;
-            for ((t, a), b) in est.tracks.iter_mut().zip(rescore(&kept.costs)).zip(before) {
-                t.evidence += a - b;
-            }
+        let mut honest = estimator();
+        let (lengths, bends) = REFIT_ARM;
+        for f in 0..6 {
+            observe(&mut honest, f, &tube(&corners(&lengths, &bends, f), 0.03));
         }
-        assert!(est.tracks[i].evidence < honest.tracks[i].evidence - 2.0 * floor);
+        let (mut est, recorded) = with_three_frames_lost(i);
+        let Some(last) = est.tracks[i].last.clone() else {
+            panic!("no three-link fit")
+        };
+        est.backfill(i, last.verts, last.radii);
+        // The walk stops at the first frame it cannot better: older ones stand.
+        for (k, (kept, r)) in est.kept.iter().zip(&recorded).enumerate().take(3) {
+            assert_eq!(kept.costs[i], *r, "frame {k}");
+        }
+        assert_lost_frames_refitted(&est, i, &recorded);
+        assert_evidence_as(&est, &honest.tracks.iter().map(|t| t.evidence).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn a_count_thrown_out_of_its_basin_refits_the_frames_it_lost_when_it_jumps_back() {
+        // Three links also lost its chain: its last one now lies 2 m off, so the next
+        // frame's merged start beats it, and the frames it lost are refitted from the chain
+        // that start finds.
+        let i = 1;
+        let (mut est, recorded) = with_three_frames_lost(i);
+        let mut honest = estimator();
+        let (lengths, bends) = REFIT_ARM;
+        for f in 0..7 {
+            observe(&mut honest, f, &tube(&corners(&lengths, &bends, f), 0.03));
+        }
         let Some(last) = est.tracks[i].last.as_mut() else {
             panic!("no three-link fit")
         };
         last.verts = (0..4).map(|k| V::new(2.0, 0.5 * k as f64, 0.0)).collect();
-        let frame = tube(&corners(&lengths, &bends, 6), 0.03);
-        observe(&mut est, 6, &frame);
-        observe(&mut honest, 6, &frame);
-        for (k, (kept, r)) in est.kept.iter().zip(&recorded).enumerate().skip(n - 3) {
-            assert!(kept.costs[i] < r + 1.0, "frame {k}: {} against {r}", kept.costs[i]);
-        }
+        observe(&mut est, 6, &tube(&corners(&lengths, &bends, 6), 0.03));
+        assert_lost_frames_refitted(&est, i, &recorded);
         // Every count's evidence as if nothing had been lost.
-        for (t, h) in est.tracks.iter().zip(&honest.tracks) {
-            assert!(
-                (t.evidence - h.evidence).abs() < 3.0,
-                "{} against {}",
-                t.evidence,
-                h.evidence
-            );
-        }
+        assert_evidence_as(&est, &honest.tracks.iter().map(|t| t.evidence).collect::<Vec<_>>());
     }
 
     #[test]
