@@ -76,8 +76,8 @@ pub struct CapsuleConfig {
     pub failure_share: f64,
     /// Frames kept to refit when a count finds a better basin (0: none kept).
     pub backfill_frames: usize,
-    /// How far a count's frame must rise against the frame's best, or a fresh start beat
-    /// its last chain's, to refit the frames kept, nats.
+    /// How far a count's frame must rise against the frame's best, or its merged or
+    /// polyline start beat its last chain's, to refit the frames kept, nats.
     pub backfill_jump_nats: f64,
 }
 

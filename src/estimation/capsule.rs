@@ -130,12 +130,13 @@ impl CapsuleEstimator {
         }
     }
 
-    /// Refits count `i` on the kept frames, newest first, from its chain of this frame
-    /// (`verts`, `radii`), while each refit beats the cost that frame recorded; each frame
-    /// it beats is rescored for every count, and the evidence moves by the difference.
-    fn backfill(&mut self, i: usize, mut verts: Vec<V>, mut radii: Vec<f64>) {
-        let prm = &self.cfg;
-        let (min_links, penalty, floor) = (self.min_links, prm.joint_penalty, prm.frame_floor_nats);
+    /// Refits count `i` on the kept frames, newest first, from its last chain (this frame's),
+    /// while each refit beats the cost that frame recorded; each frame it beats is rescored
+    /// for every count, and the evidence moves by the difference.
+    fn backfill(&mut self, i: usize) {
+        let Some(last) = &self.tracks[i].last else { return };
+        let (mut verts, mut radii) = (last.verts.clone(), last.radii.clone());
+        let (prm, min_links) = (&self.cfg, self.min_links);
         let mut refitted = 0;
         let mut gained = 0.0;
         for kept in self.kept.iter_mut().rev() {
@@ -151,10 +152,10 @@ impl CapsuleEstimator {
             if fit.cost >= kept.costs[i] - REFIT_GAIN_NATS {
                 break;
             }
-            let before = frame_evidence(&frame_scores(&kept.costs, min_links, penalty), floor);
+            let before = costs_evidence(&kept.costs, min_links, prm);
             gained += kept.costs[i] - fit.cost;
             kept.costs[i] = fit.cost;
-            let after = frame_evidence(&frame_scores(&kept.costs, min_links, penalty), floor);
+            let after = costs_evidence(&kept.costs, min_links, prm);
             for ((track, a), b) in self.tracks.iter_mut().zip(after).zip(before) {
                 track.evidence += a - b;
             }
@@ -167,6 +168,12 @@ impl CapsuleEstimator {
             min_links as usize + i
         );
     }
+}
+
+/// One frame's evidence for each count from its fits' `costs` (the first for `min_links`):
+/// `frame_scores` at the joint price, then `frame_evidence` at the floor.
+fn costs_evidence(costs: &[f64], min_links: u32, prm: &CapsuleConfig) -> Vec<f64> {
+    frame_evidence(&frame_scores(costs, min_links, prm.joint_penalty), prm.frame_floor_nats)
 }
 
 /// Traces a frame's costs per count, for rescoring offline (docs/experiments.md).
@@ -1101,13 +1108,8 @@ impl Estimator for CapsuleEstimator {
         };
         self.frames += 1;
         let (keep, jump) = (prm.backfill_frames, prm.backfill_jump_nats);
-        let chains: Vec<Option<(Vec<V>, Vec<f64>)>> = if keep > 0 {
-            fits.iter()
-                .map(|f| f.as_ref().map(|f| (f.verts.clone(), f.radii.clone())))
-                .collect()
-        } else {
-            Vec::new()
-        };
+        // Where a count was fitted this frame, its track's last chain is this frame's.
+        let fitted: Vec<bool> = fits.iter().map(Option::is_some).collect();
         let mut costs = Vec::with_capacity(self.tracks.len());
         for (track, fit) in self.tracks.iter_mut().zip(fits) {
             // A count with too few centre-curve points for its joints fits as well as the
@@ -1136,8 +1138,7 @@ impl Estimator for CapsuleEstimator {
             track.last = Some(best);
         }
         trace_costs("frame", frame.index, &costs);
-        let scores = frame_scores(&costs, self.min_links, prm.joint_penalty);
-        let evidence = frame_evidence(&scores, prm.frame_floor_nats);
+        let evidence = costs_evidence(&costs, self.min_links, prm);
         for (track, score) in self.tracks.iter_mut().zip(&evidence) {
             track.evidence += score;
         }
@@ -1149,11 +1150,10 @@ impl Estimator for CapsuleEstimator {
         }
         let best = evidence.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         let gaps: Vec<f64> = evidence.iter().map(|e| e - best).collect();
-        for (i, chain) in chains.into_iter().enumerate() {
-            let Some((verts, radii)) = chain else { continue };
+        for (i, &fitted) in fitted.iter().enumerate() {
             let rose = gaps[i] - self.gaps.get(i).copied().unwrap_or(0.0);
-            if rose > jump || escaped[i] > jump {
-                self.backfill(i, verts, radii);
+            if fitted && (rose > jump || escaped[i] > jump) {
+                self.backfill(i);
             }
         }
         self.gaps = gaps;
@@ -1714,17 +1714,28 @@ mod tests {
     /// The three-link arm of the refit tests, watched for six frames.
     const REFIT_ARM: ([f64; 3], [f64; 2]) = ([0.4, 0.3, 0.25], [0.8, -0.9]);
 
+    /// `REFIT_ARM` in frame `f`.
+    fn refit_arm(f: usize) -> Vec<P> {
+        let (lengths, bends) = REFIT_ARM;
+        tube(&corners(&lengths, &bends, f), 0.03)
+    }
+
+    /// An estimator that watched `REFIT_ARM` for its first `frames` frames.
+    fn watched_refit_arm(frames: usize) -> CapsuleEstimator {
+        let mut est = estimator();
+        for f in 0..frames {
+            observe(&mut est, f, &refit_arm(f));
+        }
+        est
+    }
+
     /// An estimator that watched `REFIT_ARM` for six frames, then lost count `i`'s newest
     /// three kept frames: their costs 500 nats worse and the evidence as they would then
     /// have read. Also the costs it had recorded for `i`.
     fn with_three_frames_lost(i: usize) -> (CapsuleEstimator, Vec<f64>) {
-        let (lengths, bends) = REFIT_ARM;
-        let mut est = estimator();
-        for f in 0..6 {
-            observe(&mut est, f, &tube(&corners(&lengths, &bends, f), 0.03));
-        }
-        let (pen, floor) = (est.cfg.joint_penalty, est.cfg.frame_floor_nats);
-        let rescore = |costs: &[f64]| frame_evidence(&frame_scores(costs, 2, pen), floor);
+        let mut est = watched_refit_arm(6);
+        let (cfg, floor) = (est.cfg.clone(), est.cfg.frame_floor_nats);
+        let rescore = |costs: &[f64]| costs_evidence(costs, 2, &cfg);
         let recorded: Vec<f64> = est.kept.iter().map(|k| k.costs[i]).collect();
         let honest = est.tracks[i].evidence;
         assert_eq!(est.kept.len(), 6);
@@ -1747,9 +1758,14 @@ mod tests {
     }
 
     /// Every count's evidence in `est` within 3 nats of `honest`'s.
-    fn assert_evidence_as(est: &CapsuleEstimator, honest: &[f64]) {
-        for (t, h) in est.tracks.iter().zip(honest) {
-            assert!((t.evidence - h).abs() < 3.0, "{} against {h}", t.evidence);
+    fn assert_evidence_as(est: &CapsuleEstimator, honest: &CapsuleEstimator) {
+        for (t, h) in est.tracks.iter().zip(&honest.tracks) {
+            assert!(
+                (t.evidence - h.evidence).abs() < 3.0,
+                "{} against {}",
+                t.evidence,
+                h.evidence
+            );
         }
     }
 
@@ -1757,22 +1773,15 @@ mod tests {
     fn frames_lost_to_a_failed_fit_are_refitted_from_the_counts_better_chain() {
         // Three links (the truth), refitted from its own last chain.
         let i = 1;
-        let mut honest = estimator();
-        let (lengths, bends) = REFIT_ARM;
-        for f in 0..6 {
-            observe(&mut honest, f, &tube(&corners(&lengths, &bends, f), 0.03));
-        }
+        let honest = watched_refit_arm(6);
         let (mut est, recorded) = with_three_frames_lost(i);
-        let Some(last) = est.tracks[i].last.clone() else {
-            panic!("no three-link fit")
-        };
-        est.backfill(i, last.verts, last.radii);
+        est.backfill(i);
         // The walk stops at the first frame it cannot better: older ones stand.
         for (k, (kept, r)) in est.kept.iter().zip(&recorded).enumerate().take(3) {
             assert_eq!(kept.costs[i], *r, "frame {k}");
         }
         assert_lost_frames_refitted(&est, i, &recorded);
-        assert_evidence_as(&est, &honest.tracks.iter().map(|t| t.evidence).collect::<Vec<_>>());
+        assert_evidence_as(&est, &honest);
     }
 
     #[test]
@@ -1782,19 +1791,15 @@ mod tests {
         // that start finds.
         let i = 1;
         let (mut est, recorded) = with_three_frames_lost(i);
-        let mut honest = estimator();
-        let (lengths, bends) = REFIT_ARM;
-        for f in 0..7 {
-            observe(&mut honest, f, &tube(&corners(&lengths, &bends, f), 0.03));
-        }
+        let honest = watched_refit_arm(7);
         let Some(last) = est.tracks[i].last.as_mut() else {
             panic!("no three-link fit")
         };
         last.verts = (0..4).map(|k| V::new(2.0, 0.5 * k as f64, 0.0)).collect();
-        observe(&mut est, 6, &tube(&corners(&lengths, &bends, 6), 0.03));
+        observe(&mut est, 6, &refit_arm(6));
         assert_lost_frames_refitted(&est, i, &recorded);
         // Every count's evidence as if nothing had been lost.
-        assert_evidence_as(&est, &honest.tracks.iter().map(|t| t.evidence).collect::<Vec<_>>());
+        assert_evidence_as(&est, &honest);
     }
 
     #[test]
