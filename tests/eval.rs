@@ -123,24 +123,39 @@ fn json_report_has_every_key_plots_are_svg_and_runs_are_deterministic() {
         let acc = m["link_count_accuracy"].as_f64().unwrap();
         assert!((0.0..=1.0).contains(&acc));
         assert_eq!(m["sequences"], 12);
-        // The least-motion bins partition the observable sequences (every joint of the
-        // default draw is revolute) and their right answers add up to observable_accuracy.
-        let bins = m["observable_accuracy_by_least_motion"].as_array().unwrap();
-        let (mut n, mut right) = (0.0, 0.0);
-        for b in bins {
-            let k = b["sequences"].as_f64().unwrap();
-            n += k;
-            right += k * b["accuracy"].as_f64().unwrap_or(0.0);
-            assert_eq!(b["accuracy"].is_null(), k == 0.0, "{b}");
-        }
+        // The least-motion and the least-visible bins each partition the observable
+        // sequences (every joint of the default draw is revolute) and their right answers
+        // add up to observable_accuracy.
         let observable = m["observable_fraction"].as_f64().unwrap() * 12.0;
         assert!(observable > 0.0, "no observable sequence to bin");
+        for key in [
+            "observable_accuracy_by_least_motion",
+            "observable_accuracy_by_least_visible",
+        ] {
+            let bins = m[key].as_array().unwrap();
+            let (mut n, mut right) = (0.0, 0.0);
+            for b in bins {
+                let k = b["sequences"].as_f64().unwrap();
+                n += k;
+                right += k * b["accuracy"].as_f64().unwrap_or(0.0);
+                assert_eq!(b["accuracy"].is_null(), k == 0.0, "{key}: {b}");
+            }
+            assert!(
+                (n - observable).abs() < 1e-9,
+                "{key}: {n} binned of {observable} observable"
+            );
+            assert!((right - observable * m["observable_accuracy"].as_f64().unwrap()).abs() < 1e-9);
+        }
+        let bins = m["observable_accuracy_by_least_motion"].as_array().unwrap();
         assert!(
             bins.iter().filter(|b| b["sequences"].as_f64() > Some(0.0)).count() > 1,
             "{bins:?}"
         );
-        assert!((n - observable).abs() < 1e-9, "{n} binned of {observable} observable");
-        assert!((right - observable * m["observable_accuracy"].as_f64().unwrap()).abs() < 1e-9);
+        // In view throughout and turning is a subset of the observable sequences.
+        let moving = m["observable_accuracy_in_view_and_moving"]["sequences"]
+            .as_f64()
+            .unwrap();
+        assert!(moving <= observable, "{moving} of {observable}");
     }
     assert!(!a.contains("NaN"));
     assert_eq!(a, run(None, None), "two runs, two reports");

@@ -427,6 +427,20 @@ impl SequenceRecord {
         self.observability.iter().all(|o| o.observable)
     }
 
+    /// The smallest share of the frames in which any joint was visible (both its links
+    /// showing); `None` for a chain without joints or a sequence without frames.
+    pub fn least_visible_share(&self) -> Option<f64> {
+        let frames = self.frames.len();
+        (frames > 0)
+            .then(|| {
+                self.observability
+                    .iter()
+                    .map(|o| o.visible_frames as f64 / frames as f64)
+                    .reduce(f64::min)
+            })
+            .flatten()
+    }
+
     /// The smallest range any revolute joint moved through while visible, radians;
     /// `None` for a chain without revolute joints.
     pub fn least_revolute_motion_rad(&self) -> Option<f64> {

@@ -336,6 +336,8 @@ pub struct SequenceOutcome {
     pub fully_observable: bool,
     /// The smallest range any revolute joint moved through while visible, radians.
     pub least_motion_rad: Option<f64>,
+    /// The smallest share of the frames any joint was visible in.
+    pub least_visible_share: Option<f64>,
     /// p(true count) after each frame.
     pub p_true: Vec<f64>,
     /// The belief after the last frame.
@@ -432,6 +434,7 @@ pub fn evaluate_sequence(
                 true_lengths: true_lengths.clone(),
                 fully_observable: record.fully_observable(),
                 least_motion_rad: record.least_revolute_motion_rad(),
+                least_visible_share: record.least_visible_share(),
                 p_true,
                 belief,
                 joint_errors,
@@ -551,6 +554,12 @@ pub struct SpecMetrics {
     /// Accuracy on the fully observable sequences by how far their least-moved revolute
     /// joint moved ([`MOTION_BINS_DEG`]): a joint that never turns shows only its shape.
     pub observable_accuracy_by_least_motion: Vec<MotionBin>,
+    /// Accuracy on the fully observable sequences by the smallest share of the frames any
+    /// joint was visible in ([`VIEW_BINS_SHARE`]): the flag admits a joint seen once.
+    pub observable_accuracy_by_least_visible: Vec<ViewBin>,
+    /// Accuracy on the fully observable sequences in which every joint was visible in
+    /// every frame and turned at least [`MOTION_BINS_DEG`]`[1]` (revolute chains only).
+    pub observable_accuracy_in_view_and_moving: SubsetAccuracy,
 }
 
 /// How near its true centre a joint must be located to count as found in
@@ -665,6 +674,89 @@ pub fn spec_metrics(outcomes: &[SequenceOutcome], min_links: u32, max_links: u32
         observable_fraction,
         accuracy_gap_to_observable: observable_fraction.zip(link_count_accuracy).map(|(o, a)| o - a),
         observable_accuracy_by_least_motion: accuracy_by_least_motion(outcomes),
+        observable_accuracy_by_least_visible: accuracy_by_least_visible(outcomes),
+        observable_accuracy_in_view_and_moving: accuracy_in_view_and_moving(outcomes),
+    }
+}
+
+/// The observable outcomes' (MAP, true) counts where `keep` holds.
+fn observable_counts(outcomes: &[SequenceOutcome], keep: impl Fn(&SequenceOutcome) -> bool) -> (Vec<u32>, Vec<u32>) {
+    (outcomes.iter())
+        .filter(|o| o.fully_observable && keep(o))
+        .map(|o| (o.map_count(), o.true_count))
+        .unzip()
+}
+
+/// Per bin of `edges` (the last open above): its edges, and the sequences whose `value`
+/// lies in it with their accuracy.
+fn binned_accuracy(
+    outcomes: &[SequenceOutcome],
+    edges: &[f64],
+    value: impl Fn(&SequenceOutcome) -> Option<f64>,
+) -> Vec<(f64, Option<f64>, SubsetAccuracy)> {
+    (0..edges.len())
+        .map(|i| {
+            let (lo, hi) = (edges[i], edges.get(i + 1).copied());
+            let inside = |o: &SequenceOutcome| value(o).is_some_and(|v| v >= lo && hi.is_none_or(|h| v < h));
+            let (pred, truth) = observable_counts(outcomes, inside);
+            let subset = SubsetAccuracy {
+                sequences: truth.len(),
+                accuracy: metrics::accuracy(&pred, &truth),
+            };
+            (lo, hi, subset)
+        })
+        .collect()
+}
+
+/// Edges of the least-visible bins, shares of the frames; the last bin (1) is a joint
+/// visible throughout.
+pub const VIEW_BINS_SHARE: [f64; 5] = [0.0, 0.1, 0.3, 0.6, 1.0];
+
+/// Accuracy over the sequences whose least-visible joint was visible in a range of shares
+/// of the frames.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ViewBin {
+    /// Lower edge, share of the frames (inclusive).
+    pub from_share: f64,
+    /// Upper edge (exclusive); `null` for the last bin, visible throughout.
+    pub to_share: Option<f64>,
+    /// The bin's sequences and their accuracy (flattened beside the edges in JSON).
+    #[serde(flatten)]
+    pub of: SubsetAccuracy,
+}
+
+/// Accuracy over a subset of the sequences.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SubsetAccuracy {
+    /// Sequences in the subset.
+    pub sequences: usize,
+    /// Fraction of them whose final MAP count is the true count; `null` when empty.
+    pub accuracy: Option<f64>,
+}
+
+/// Accuracy of the fully observable outcomes binned by [`VIEW_BINS_SHARE`] (sequences
+/// without a joint are left out).
+pub fn accuracy_by_least_visible(outcomes: &[SequenceOutcome]) -> Vec<ViewBin> {
+    binned_accuracy(outcomes, &VIEW_BINS_SHARE, |o| o.least_visible_share)
+        .into_iter()
+        .map(|(from_share, to_share, of)| ViewBin {
+            from_share,
+            to_share,
+            of,
+        })
+        .collect()
+}
+
+/// Accuracy of the fully observable outcomes whose every joint was visible in every frame
+/// and turned at least [`MOTION_BINS_DEG`]`[1]`.
+pub fn accuracy_in_view_and_moving(outcomes: &[SequenceOutcome]) -> SubsetAccuracy {
+    let moved = MOTION_BINS_DEG[1].to_radians();
+    let (pred, truth) = observable_counts(outcomes, |o| {
+        o.least_visible_share == Some(1.0) && o.least_motion_rad.is_some_and(|m| m >= moved)
+    });
+    SubsetAccuracy {
+        sequences: truth.len(),
+        accuracy: metrics::accuracy(&pred, &truth),
     }
 }
 
@@ -678,36 +770,17 @@ pub struct MotionBin {
     pub from_deg: f64,
     /// Upper edge, degrees (exclusive); `null` for the open last bin.
     pub to_deg: Option<f64>,
-    /// Sequences in the bin.
-    pub sequences: usize,
-    /// Fraction of them whose final MAP count is the true count; `null` when empty.
-    pub accuracy: Option<f64>,
+    /// The bin's sequences and their accuracy (flattened beside the edges in JSON).
+    #[serde(flatten)]
+    pub of: SubsetAccuracy,
 }
 
 /// Accuracy of the fully observable outcomes binned by [`MOTION_BINS_DEG`] (sequences
 /// without a revolute joint are left out).
 pub fn accuracy_by_least_motion(outcomes: &[SequenceOutcome]) -> Vec<MotionBin> {
-    let edges = MOTION_BINS_DEG;
-    (0..edges.len())
-        .map(|i| {
-            let (lo, hi) = (edges[i], edges.get(i + 1).copied());
-            let (pred, truth): (Vec<u32>, Vec<u32>) = outcomes
-                .iter()
-                .filter(|o| o.fully_observable)
-                .filter(|o| {
-                    o.least_motion_rad
-                        .map(f64::to_degrees)
-                        .is_some_and(|d| d >= lo && hi.is_none_or(|h| d < h))
-                })
-                .map(|o| (o.map_count(), o.true_count))
-                .unzip();
-            MotionBin {
-                from_deg: lo,
-                to_deg: hi,
-                sequences: truth.len(),
-                accuracy: metrics::accuracy(&pred, &truth),
-            }
-        })
+    binned_accuracy(outcomes, &MOTION_BINS_DEG, |o| o.least_motion_rad.map(f64::to_degrees))
+        .into_iter()
+        .map(|(from_deg, to_deg, of)| MotionBin { from_deg, to_deg, of })
         .collect()
 }
 
@@ -896,19 +969,39 @@ impl EvalReport {
             let by_motion: Vec<String> = m
                 .observable_accuracy_by_least_motion
                 .iter()
-                .filter(|b| b.sequences > 0)
+                .filter(|b| b.of.sequences > 0)
                 .map(|b| {
                     let range = match b.to_deg {
                         Some(h) => format!("{}–{}°", b.from_deg, h),
                         None => format!("≥ {}°", b.from_deg),
                     };
-                    format!("{range}: {} of {}", cell(b.accuracy, 100.0, 1), b.sequences)
+                    format!("{range}: {} of {}", cell(b.of.accuracy, 100.0, 1), b.of.sequences)
                 })
                 .collect();
             if !by_motion.is_empty() {
                 out += &format!(
                     "\n{name} on observable, by the least-moved joint's range: {} (%)",
                     by_motion.join(", ")
+                );
+            }
+            let by_view: Vec<String> = (m.observable_accuracy_by_least_visible.iter())
+                .filter(|b| b.of.sequences > 0)
+                .map(|b| {
+                    let range = match b.to_share {
+                        Some(h) => format!("{:.0}–{:.0}%", 100.0 * b.from_share, 100.0 * h),
+                        None => "all".to_string(),
+                    };
+                    format!("{range}: {} of {}", cell(b.of.accuracy, 100.0, 1), b.of.sequences)
+                })
+                .collect();
+            if !by_view.is_empty() {
+                let moving = &m.observable_accuracy_in_view_and_moving;
+                out += &format!(
+                    "\n{name} on observable, by the frames the least-seen joint was visible in: {} (%); \
+                     every joint in view throughout and turning: {} of {}",
+                    by_view.join(", "),
+                    cell(moving.accuracy, 100.0, 1),
+                    moving.sequences
                 );
             }
             if let (Some(e), Some(f)) = (m.ece, m.ece_floor) {
@@ -1004,7 +1097,7 @@ mod tests {
 
     #[test]
     fn spec_metrics_on_hand_made_outcomes() {
-        let outcome = |n: u32, belief_n: u32, p_true: Vec<f64>, observable: bool, motion_deg: f64| {
+        let outcome = |n: u32, belief_n: u32, p_true: Vec<f64>, observable: bool, motion_deg: f64, seen: f64| {
             let mut b = Belief::uniform(0, 2, 4);
             for (i, p) in b.posterior.iter_mut().enumerate() {
                 *p = if 2 + i as u32 == belief_n { 0.8 } else { 0.1 };
@@ -1022,26 +1115,40 @@ mod tests {
                 true_lengths: vec![0.4; n as usize],
                 fully_observable: observable,
                 least_motion_rad: Some(motion_deg.to_radians()),
+                least_visible_share: Some(seen),
                 p_true,
                 belief: b,
                 joint_errors: Vec::new(),
             }
         };
         let o = vec![
-            outcome(3, 3, vec![0.5, 0.96], true, 20.0),
-            outcome(3, 4, vec![0.1, 0.2], false, 20.0),
-            outcome(4, 3, vec![0.1, 0.2], true, 2.0),
-            outcome(4, 4, vec![0.1, 0.9], true, 100.0),
-            outcome(2, 2, vec![0.1, 0.9], true, 90.0),
+            outcome(3, 3, vec![0.5, 0.96], true, 20.0, 1.0),
+            outcome(3, 4, vec![0.1, 0.2], false, 20.0, 1.0),
+            outcome(4, 3, vec![0.1, 0.2], true, 2.0, 1.0),
+            outcome(4, 4, vec![0.1, 0.9], true, 100.0, 0.05),
+            outcome(2, 2, vec![0.1, 0.9], true, 90.0, 0.7),
         ];
         let bins = spec_metrics(&o, 2, 4).observable_accuracy_by_least_motion;
-        let by_bin: Vec<(usize, Option<f64>)> = bins.iter().map(|b| (b.sequences, b.accuracy)).collect();
+        let by_bin: Vec<(usize, Option<f64>)> = bins.iter().map(|b| (b.of.sequences, b.of.accuracy)).collect();
         // The unobservable sequence is left out; 90° opens the last bin.
         assert_eq!(
             by_bin,
             vec![(1, Some(0.0)), (0, None), (1, Some(1.0)), (0, None), (2, Some(1.0))]
         );
         assert_eq!((bins[4].from_deg, bins[4].to_deg), (90.0, None));
+        let m = spec_metrics(&o, 2, 4);
+        let by_view: Vec<(usize, Option<f64>)> = (m.observable_accuracy_by_least_visible.iter())
+            .map(|b| (b.of.sequences, b.of.accuracy))
+            .collect();
+        // Seen throughout (1) is the last bin of its own.
+        assert_eq!(
+            by_view,
+            vec![(1, Some(1.0)), (0, None), (0, None), (1, Some(1.0)), (2, Some(0.5))]
+        );
+        // Only the first is in view throughout and turned 5° or more: the third barely
+        // moved, the last two were out of view at times.
+        let moving = &m.observable_accuracy_in_view_and_moving;
+        assert_eq!((moving.sequences, moving.accuracy), (1, Some(1.0)));
         let o = &o[..2];
         let m = spec_metrics(o, 2, 4);
         assert_eq!(m.link_count_accuracy, Some(0.5));
@@ -1088,6 +1195,7 @@ mod tests {
                 true_lengths: vec![0.4; truth as usize],
                 fully_observable: observable,
                 least_motion_rad: None,
+                least_visible_share: None,
                 p_true: vec![0.8],
                 belief: b,
                 joint_errors: errors

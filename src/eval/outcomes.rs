@@ -261,6 +261,7 @@ mod tests {
                 true_lengths: vec![0.3; 3],
                 fully_observable: true,
                 least_motion_rad: None,
+                least_visible_share: None,
                 p_true: vec![0.8],
                 belief,
                 joint_errors,
