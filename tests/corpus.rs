@@ -469,3 +469,30 @@ fn killing_the_generator_and_rerunning_it_gives_the_same_corpus() {
     assert_eq!(files(&full_dir), files(&part_dir));
     assert!(corpus::stats(&part_dir).unwrap().is_healthy());
 }
+
+#[test]
+fn the_least_visible_share_is_the_least_seen_joints_frames_over_the_sequences() {
+    let cfg = Config::default();
+    let dir = tempfile::tempdir().unwrap();
+    corpus::generate(&cfg, &opts(dir.path(), 1), &|_| {}).unwrap();
+    let mut seq = read_shard(&shard_paths(dir.path()).unwrap()[0])
+        .unwrap()
+        .sequences
+        .remove(0);
+    let frames = seq.frames.len() as u32;
+    assert_eq!(frames, 12);
+    // The default draw has two links or more: at least one joint.
+    let first = seq.observability[0];
+    seq.observability = vec![first; 3];
+    seq.observability[0].visible_frames = frames;
+    seq.observability[1].visible_frames = 3;
+    seq.observability[2].visible_frames = 6;
+    assert_eq!(seq.least_visible_share(), Some(3.0 / 12.0));
+    seq.observability[1].visible_frames = frames;
+    assert_eq!(seq.least_visible_share(), Some(0.5));
+    seq.observability.clear();
+    assert_eq!(seq.least_visible_share(), None, "no joint");
+    seq.observability = vec![first];
+    seq.frames.clear();
+    assert_eq!(seq.least_visible_share(), None, "no frame");
+}

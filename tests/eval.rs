@@ -151,11 +151,19 @@ fn json_report_has_every_key_plots_are_svg_and_runs_are_deterministic() {
             bins.iter().filter(|b| b["sequences"].as_f64() > Some(0.0)).count() > 1,
             "{bins:?}"
         );
-        // In view throughout and turning is a subset of the observable sequences.
+        // In view throughout and turning: within the last least-visible bin (visible in
+        // every frame) and within the least-motion bins from 5° up.
         let moving = m["observable_accuracy_in_view_and_moving"]["sequences"]
             .as_f64()
             .unwrap();
-        assert!(moving <= observable, "{moving} of {observable}");
+        let view = m["observable_accuracy_by_least_visible"].as_array().unwrap();
+        let throughout = view.last().unwrap()["sequences"].as_f64().unwrap();
+        assert!(view.last().unwrap()["to_share"].is_null() && view[0]["from_share"] == 0.0);
+        let turning: f64 = bins[1..].iter().map(|b| b["sequences"].as_f64().unwrap()).sum();
+        assert!(
+            moving <= throughout.min(turning),
+            "{moving} of {throughout} and {turning}"
+        );
     }
     assert!(!a.contains("NaN"));
     assert_eq!(a, run(None, None), "two runs, two reports");

@@ -558,7 +558,8 @@ pub struct SpecMetrics {
     /// joint was visible in ([`VIEW_BINS_SHARE`]): the flag admits a joint seen once.
     pub observable_accuracy_by_least_visible: Vec<ViewBin>,
     /// Accuracy on the fully observable sequences in which every joint was visible in
-    /// every frame and turned at least [`MOTION_BINS_DEG`]`[1]` (revolute chains only).
+    /// every frame and the least-moved revolute joint turned at least
+    /// [`MOTION_BINS_DEG`]`[1]` (chains with a revolute joint only).
     pub observable_accuracy_in_view_and_moving: SubsetAccuracy,
 }
 
@@ -748,11 +749,12 @@ pub fn accuracy_by_least_visible(outcomes: &[SequenceOutcome]) -> Vec<ViewBin> {
 }
 
 /// Accuracy of the fully observable outcomes whose every joint was visible in every frame
-/// and turned at least [`MOTION_BINS_DEG`]`[1]`.
+/// and whose least-moved revolute joint turned at least [`MOTION_BINS_DEG`]`[1]` (read in
+/// degrees, as the motion bins read it).
 pub fn accuracy_in_view_and_moving(outcomes: &[SequenceOutcome]) -> SubsetAccuracy {
-    let moved = MOTION_BINS_DEG[1].to_radians();
     let (pred, truth) = observable_counts(outcomes, |o| {
-        o.least_visible_share == Some(1.0) && o.least_motion_rad.is_some_and(|m| m >= moved)
+        o.least_visible_share == Some(1.0)
+            && (o.least_motion_rad.map(f64::to_degrees)).is_some_and(|d| d >= MOTION_BINS_DEG[1])
     });
     SubsetAccuracy {
         sequences: truth.len(),
