@@ -621,11 +621,7 @@ pub fn spec_metrics(outcomes: &[SequenceOutcome], min_links: u32, max_links: u32
         .iter()
         .map(|o| frames_to_confident(&o.p_true, CONFIDENT))
         .collect();
-    let (obs_pred, obs_truth): (Vec<u32>, Vec<u32>) = outcomes
-        .iter()
-        .filter(|o| o.fully_observable)
-        .map(|o| (o.map_count(), o.true_count))
-        .unzip();
+    let observable = observable_subset(outcomes, |_| true);
     let n = outcomes.len();
     let frac = |k: usize| (n > 0).then(|| k as f64 / n as f64);
     // A spec that never locates a joint has no located chains to speak of; one that locates
@@ -643,7 +639,7 @@ pub fn spec_metrics(outcomes: &[SequenceOutcome], min_links: u32, max_links: u32
         (m > 0).then(|| k as f64 / m as f64)
     };
     let link_count_accuracy = accuracy(&pred, &truth);
-    let observable_fraction = frac(obs_truth.len());
+    let observable_fraction = frac(observable.sequences);
     let median_total = finite(median(&total_errors));
     SpecMetrics {
         sequences: n,
@@ -671,7 +667,7 @@ pub fn spec_metrics(outcomes: &[SequenceOutcome], min_links: u32, max_links: u32
         ece_floor: ece_noise_floor(&conf, ECE_BINS, ECE_FLOOR_DRAWS, ECE_FLOOR_SEED),
         frames_to_confident_median: median_frames_to_confident(&to_conf),
         confident_fraction: frac(to_conf.iter().filter(|f| f.is_some()).count()),
-        observable_accuracy: accuracy(&obs_pred, &obs_truth),
+        observable_accuracy: observable.accuracy,
         observable_fraction,
         accuracy_gap_to_observable: observable_fraction.zip(link_count_accuracy).map(|(o, a)| o - a),
         observable_accuracy_by_least_motion: accuracy_by_least_motion(outcomes),
@@ -680,12 +676,16 @@ pub fn spec_metrics(outcomes: &[SequenceOutcome], min_links: u32, max_links: u32
     }
 }
 
-/// The observable outcomes' (MAP, true) counts where `keep` holds.
-fn observable_counts(outcomes: &[SequenceOutcome], keep: impl Fn(&SequenceOutcome) -> bool) -> (Vec<u32>, Vec<u32>) {
-    (outcomes.iter())
+/// The fully observable outcomes where `keep` holds, and their accuracy.
+fn observable_subset(outcomes: &[SequenceOutcome], keep: impl Fn(&SequenceOutcome) -> bool) -> SubsetAccuracy {
+    let (pred, truth): (Vec<u32>, Vec<u32>) = (outcomes.iter())
         .filter(|o| o.fully_observable && keep(o))
         .map(|o| (o.map_count(), o.true_count))
-        .unzip()
+        .unzip();
+    SubsetAccuracy {
+        sequences: truth.len(),
+        accuracy: metrics::accuracy(&pred, &truth),
+    }
 }
 
 /// Per bin of `edges` (the last open above): its edges, and the sequences whose `value`
@@ -699,12 +699,7 @@ fn binned_accuracy(
         .map(|i| {
             let (lo, hi) = (edges[i], edges.get(i + 1).copied());
             let inside = |o: &SequenceOutcome| value(o).is_some_and(|v| v >= lo && hi.is_none_or(|h| v < h));
-            let (pred, truth) = observable_counts(outcomes, inside);
-            let subset = SubsetAccuracy {
-                sequences: truth.len(),
-                accuracy: metrics::accuracy(&pred, &truth),
-            };
-            (lo, hi, subset)
+            (lo, hi, observable_subset(outcomes, inside))
         })
         .collect()
 }
@@ -752,14 +747,10 @@ pub fn accuracy_by_least_visible(outcomes: &[SequenceOutcome]) -> Vec<ViewBin> {
 /// and whose least-moved revolute joint turned at least [`MOTION_BINS_DEG`]`[1]` (read in
 /// degrees, as the motion bins read it).
 pub fn accuracy_in_view_and_moving(outcomes: &[SequenceOutcome]) -> SubsetAccuracy {
-    let (pred, truth) = observable_counts(outcomes, |o| {
+    observable_subset(outcomes, |o| {
         o.least_visible_share == Some(1.0)
             && (o.least_motion_rad.map(f64::to_degrees)).is_some_and(|d| d >= MOTION_BINS_DEG[1])
-    });
-    SubsetAccuracy {
-        sequences: truth.len(),
-        accuracy: metrics::accuracy(&pred, &truth),
-    }
+    })
 }
 
 /// Edges of the least-motion bins, degrees; the last bin is open above.
