@@ -152,13 +152,8 @@ impl CapsuleEstimator {
             if fit.cost >= kept.costs[i] - REFIT_GAIN_NATS {
                 break;
             }
-            let before = costs_evidence(&kept.costs, min_links, prm);
             gained += kept.costs[i] - fit.cost;
-            kept.costs[i] = fit.cost;
-            let after = costs_evidence(&kept.costs, min_links, prm);
-            for ((track, a), b) in self.tracks.iter_mut().zip(after).zip(before) {
-                track.evidence += a - b;
-            }
+            rescore_kept(&mut self.tracks, kept, i, fit.cost, min_links, prm);
             trace_costs("refit", kept.index, &kept.costs);
             refitted += 1;
             (verts, radii) = (fit.verts, fit.radii);
@@ -167,6 +162,17 @@ impl CapsuleEstimator {
             "capsule backfill {} links: {refitted} frames, {gained:.1} nats",
             min_links as usize + i
         );
+    }
+}
+
+/// Sets count `i`'s cost in `kept` to `cost`, and moves every track's evidence by what that
+/// changes in the frame's evidence.
+fn rescore_kept(tracks: &mut [Track], kept: &mut KeptFrame, i: usize, cost: f64, min_links: u32, prm: &CapsuleConfig) {
+    let before = costs_evidence(&kept.costs, min_links, prm);
+    kept.costs[i] = cost;
+    let after = costs_evidence(&kept.costs, min_links, prm);
+    for ((track, a), b) in tracks.iter_mut().zip(after).zip(before) {
+        track.evidence += a - b;
     }
 }
 
@@ -1735,16 +1741,12 @@ mod tests {
     fn with_three_frames_lost(i: usize) -> (CapsuleEstimator, Vec<f64>) {
         let mut est = watched_refit_arm(6);
         let (cfg, floor) = (est.cfg.clone(), est.cfg.frame_floor_nats);
-        let rescore = |costs: &[f64]| costs_evidence(costs, 2, &cfg);
         let recorded: Vec<f64> = est.kept.iter().map(|k| k.costs[i]).collect();
         let honest = est.tracks[i].evidence;
         assert_eq!(est.kept.len(), 6);
         for kept in est.kept.iter_mut().skip(3) {
-            let before = rescore(&kept.costs);
-            kept.costs[i] += 500.0;
-            for ((t, a), b) in est.tracks.iter_mut().zip(rescore(&kept.costs)).zip(before) {
-                t.evidence += a - b;
-            }
+            let lost = kept.costs[i] + 500.0;
+            rescore_kept(&mut est.tracks, kept, i, lost, 2, &cfg);
         }
         assert!(est.tracks[i].evidence < honest - 2.0 * floor, "{:?}", est.tracks[i]);
         (est, recorded)
