@@ -444,6 +444,9 @@ pub struct EstimateBench {
     pub frame_ms_median: f64,
     /// Same, 90th percentile, ms.
     pub frame_ms_p90: f64,
+    /// Same, mean, ms: what a stream of frames costs on average (the capsule fits a
+    /// trailing count one frame in `capsule.dormant_every`, so frames differ in cost).
+    pub frame_ms_mean: f64,
     /// Every part's `observe` alone (the per-frame fit), median, ms.
     pub observe_ms_median: f64,
     /// Every part's `estimate` alone, median, ms.
@@ -457,7 +460,7 @@ impl EstimateBench {
     pub fn table(&self) -> String {
         format!(
             "{} + belief, {} frames of one arm in sequences of {} timed after the first {} ({:.0} points each on average), 1 core\n\
-             frame (observe + estimate + fuse): median {:.3} ms, p90 {:.3} ms\n\
+             frame (observe + estimate + fuse): median {:.3} ms, p90 {:.3} ms, mean {:.3} ms\n\
              observe alone: median {:.3} ms; estimate alone: median {:.3} ms; belief fuse alone: median {:.1} µs\n",
             self.estimators,
             self.frames,
@@ -466,6 +469,7 @@ impl EstimateBench {
             self.points_mean,
             self.frame_ms_median,
             self.frame_ms_p90,
+            self.frame_ms_mean,
             self.observe_ms_median,
             self.estimate_ms_median,
             self.fuse_us_median
@@ -554,6 +558,7 @@ pub fn run_estimate(
         settle_frames,
         sequences: seed as usize,
         points_mean: points as f64 / frames.max(1) as f64,
+        frame_ms_mean: frame_ms.iter().sum::<f64>() / frame_ms.len().max(1) as f64,
         frame_ms_median: median(&mut frame_ms),
         frame_ms_p90: percentile(&mut frame_ms, 0.9),
         observe_ms_median: median(&mut observe_ms),

@@ -79,6 +79,12 @@ pub struct CapsuleConfig {
     /// How far a count's frame must rise against the frame's best, or its merged or
     /// polyline start beat its last chain's, to refit the frames kept, nats.
     pub backfill_jump_nats: f64,
+    /// A count with fewer links than the leading count, whose evidence (over the
+    /// temperature) trails the leader's by more than this, is fitted one frame in
+    /// `dormant_every`, nats.
+    pub dormant_gap_nats: f64,
+    /// A trailing count is fitted on one frame in this many (1: every frame).
+    pub dormant_every: usize,
 }
 
 impl Default for CapsuleConfig {
@@ -851,6 +857,12 @@ impl Config {
         check(c.backfill_jump_nats.is_finite() && c.backfill_jump_nats >= 0.0, || {
             format!("capsule.backfill_jump_nats = {}: must be >= 0", c.backfill_jump_nats)
         })?;
+        check(c.dormant_gap_nats > 0.0, || {
+            format!("capsule.dormant_gap_nats = {}: must be > 0", c.dormant_gap_nats)
+        })?;
+        check(c.dormant_every >= 1, || {
+            format!("capsule.dormant_every = {}: must be >= 1", c.dormant_every)
+        })?;
         // Each kept frame holds max_points points of eight f64 fields.
         check(
             c.backfill_frames.saturating_mul(c.max_points) <= MAX_KEPT_POINTS,
@@ -916,6 +928,12 @@ mod tests {
                 "backfill_jump_nats = nan",
                 "capsule.backfill_jump_nats",
             ),
+            (
+                "dormant_gap_nats = 10.0",
+                "dormant_gap_nats = nan",
+                "capsule.dormant_gap_nats",
+            ),
+            ("dormant_every = 1", "dormant_every = 0", "capsule.dormant_every"),
             (
                 "backfill_frames = 100",
                 "backfill_frames = 100000",

@@ -55,7 +55,7 @@ struct Fit {
 
 /// One count's record: its last fit (the next frame's start), the summed cost (read only by
 /// the debug log), the summed per-frame evidence (a refitted frame's at its refit), the
-/// link lengths of the last `LENGTH_HISTORY` fits and its joints.
+/// link lengths of the last `LENGTH_HISTORY` fits, its joints and its lag behind the leader.
 #[derive(Debug, Clone, Default)]
 struct Track {
     last: Option<Fit>,
@@ -63,6 +63,9 @@ struct Track {
     evidence: f64,
     lengths: VecDeque<Vec<f64>>,
     joints: Vec<JointRecord>,
+    /// The last fit's cost less the leading count's in that frame: what a frame the count
+    /// is not fitted in records for it.
+    lag: Option<f64>,
 }
 
 /// One joint of a count's chain across the frames it was fitted in.
@@ -1062,10 +1065,36 @@ impl Estimator for CapsuleEstimator {
         // one of those two is missing (the most links; the first frame).
         let mut fits: Vec<Option<Fit>> = vec![None; self.tracks.len()];
         let mut escaped = vec![f64::NEG_INFINITY; self.tracks.len()];
+        // A count with fewer links than the leader, far behind it, is fitted one frame in
+        // `dormant_every` (staggered); the frames between record its last lag behind the
+        // leader's fit. Counts above the leader are fitted every frame: their chains, merged
+        // down, are the smaller counts' best starts (skipping them cost counts).
+        let mut lead = 0;
+        for (i, t) in self.tracks.iter().enumerate() {
+            if t.evidence > self.tracks[lead].evidence {
+                lead = i;
+            }
+        }
+        let lead_evidence = self.tracks[lead].evidence;
+        let skipped: Vec<bool> = (self.tracks.iter().enumerate())
+            .map(|(i, t)| {
+                t.lag.is_some()
+                    && i < lead
+                    && (lead_evidence - t.evidence) / prm.temperature > prm.dormant_gap_nats
+                    && (self.frames as usize + i) % prm.dormant_every != 0
+            })
+            .collect();
         for (i, track) in self.tracks.iter().enumerate().rev() {
+            if skipped[i] {
+                continue;
+            }
             let n = self.min_links as usize + i;
             let mut starts_n: Vec<Fit> = Vec::new();
-            let above = fits.get(i + 1).and_then(Option::as_ref);
+            // A count not fitted this frame lends its last chain instead.
+            let above = match fits.get(i + 1) {
+                Some(None) if skipped[i + 1] => self.tracks[i + 1].last.as_ref(),
+                f => f.and_then(Option::as_ref),
+            };
             if let Some(Some(idx)) = starts.get(n).filter(|_| above.is_none() || track.last.is_none()) {
                 let verts: Vec<V> = idx.iter().map(|&j| curve[j]).collect();
                 starts_n.push(refine(
@@ -1108,8 +1137,13 @@ impl Estimator for CapsuleEstimator {
             // None: too few centre-curve points for this many links.
             fits[i] = starts_n.into_iter().min_by(|a, b| a.cost.total_cmp(&b.cost));
         }
+        let lead_cost = fits[lead].as_ref().map(|f| f.cost);
+        // What a count not fitted this frame records: its last lag behind the leader.
+        let carried: Vec<Option<f64>> = (self.tracks.iter().zip(&skipped))
+            .map(|(t, &skip)| t.lag.zip(lead_cost).filter(|_| skip).map(|(l, c)| c + l))
+            .collect();
         // A frame the fewest links cannot be fitted to says nothing.
-        let Some(mut below) = fits.first().and_then(|f| f.as_ref()).map(|f| f.cost) else {
+        let Some(mut below) = fits.first().and_then(|f| f.as_ref()).map(|f| f.cost).or(carried[0]) else {
             return;
         };
         self.frames += 1;
@@ -1117,7 +1151,12 @@ impl Estimator for CapsuleEstimator {
         // Where a count was fitted this frame, its track's last chain is this frame's.
         let fitted: Vec<bool> = fits.iter().map(Option::is_some).collect();
         let mut costs = Vec::with_capacity(self.tracks.len());
-        for (track, fit) in self.tracks.iter_mut().zip(fits) {
+        for ((track, fit), carried) in self.tracks.iter_mut().zip(fits).zip(carried) {
+            if let Some(cost) = carried {
+                below = cost;
+                costs.push(cost);
+                continue;
+            }
             // A count with too few centre-curve points for its joints fits as well as the
             // largest count that does, and pays for its joints: it scores below that count.
             let Some(best) = fit else {
@@ -1126,6 +1165,7 @@ impl Estimator for CapsuleEstimator {
             };
             below = best.cost;
             costs.push(best.cost);
+            track.lag = lead_cost.map(|l| best.cost - l);
             if tracing::enabled!(tracing::Level::TRACE) {
                 let f = |v: &mut dyn Iterator<Item = f64>| v.map(|x| format!("{x:.4}")).collect::<Vec<_>>().join(" ");
                 let lengths = f(&mut link_lengths(&best.verts));
@@ -1802,6 +1842,46 @@ mod tests {
         assert_lost_frames_refitted(&est, i, &recorded);
         // Every count's evidence as if nothing had been lost.
         assert_evidence_as(&est, &honest);
+    }
+
+    #[test]
+    fn a_count_below_the_leader_far_behind_is_fitted_one_frame_in_dormant_every() {
+        let (lengths, bends) = (vec![0.4, 0.3, 0.25], vec![0.8, -0.9]);
+        let watched = |every: usize| {
+            let cfg = Config::default();
+            let prm = CapsuleConfig {
+                dormant_gap_nats: 1.0,
+                dormant_every: every,
+                ..cfg.capsule
+            };
+            let mut est = CapsuleEstimator::new(prm, cfg.geometric, [2, 6]);
+            for f in 0..24 {
+                observe(&mut est, f, &tube(&corners(&lengths, &bends, f), 0.03));
+            }
+            est
+        };
+        let (every, each) = (watched(4), watched(1));
+        for est in [&every, &each] {
+            assert_eq!(map_count(&est.estimate()), 3, "{:?}", est.estimate().log_likelihood);
+            // The leader and the counts above it are fitted every frame.
+            for t in &est.tracks[1..] {
+                assert_eq!(t.lengths.len(), 24);
+            }
+        }
+        // Two links trail from the first frames: fitted one frame in four after that.
+        let fitted = every.tracks[0].lengths.len();
+        assert!((6..=10).contains(&fitted), "{fitted} of 24 frames");
+        assert_eq!(each.tracks[0].lengths.len(), 24);
+        // The frames between record the count's last lag: every count's evidence stays
+        // where fitting every frame puts it.
+        for (t, h) in every.tracks.iter().zip(&each.tracks) {
+            assert!(
+                (t.evidence - h.evidence).abs() < 1.0,
+                "{} against {}",
+                t.evidence,
+                h.evidence
+            );
+        }
     }
 
     #[test]
