@@ -1872,15 +1872,11 @@ mod tests {
         let fitted = every.tracks[0].lengths.len();
         assert!((6..=10).contains(&fitted), "{fitted} of 24 frames");
         assert_eq!(each.tracks[0].lengths.len(), 24);
-        // The frames between record the count's last lag: every count's evidence stays
-        // where fitting every frame puts it.
-        for (t, h) in every.tracks.iter().zip(&each.tracks) {
-            assert!(
-                (t.evidence - h.evidence).abs() < 1.0,
-                "{} against {}",
-                t.evidence,
-                h.evidence
-            );
+        // The frames between record the count's last lag: the posterior stays where fitting
+        // every frame puts it (the trailing count at the failure share's floor in both).
+        let (a, b) = (every.estimate().log_likelihood, each.estimate().log_likelihood);
+        for (x, y) in a.iter().zip(&b) {
+            assert!((x - y).abs() < 0.01, "{a:?} against {b:?}");
         }
     }
 
