@@ -1081,7 +1081,7 @@ impl Estimator for CapsuleEstimator {
                 t.lag.is_some()
                     && i < lead
                     && (lead_evidence - t.evidence) / prm.temperature > prm.dormant_gap_nats
-                    && (self.frames as usize + i) % prm.dormant_every != 0
+                    && !(self.frames as usize + i).is_multiple_of(prm.dormant_every)
             })
             .collect();
         for (i, track) in self.tracks.iter().enumerate().rev() {
