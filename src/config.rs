@@ -83,7 +83,8 @@ pub struct CapsuleConfig {
     /// temperature) trails the leader's by more than this, is fitted one frame in
     /// `dormant_every`, nats.
     pub dormant_gap_nats: f64,
-    /// A trailing count is fitted on one frame in this many (1: every frame).
+    /// A count that trails as `dormant_gap_nats` says is fitted one frame in this many
+    /// (1: every count every frame).
     pub dormant_every: usize,
 }
 
@@ -837,6 +838,7 @@ impl Config {
             ("joint_penalty", c.joint_penalty),
             ("frame_floor_nats", c.frame_floor_nats),
             ("temperature", c.temperature),
+            ("dormant_gap_nats", c.dormant_gap_nats),
         ] {
             check(v.is_finite() && v > 0.0, || format!("capsule.{k} = {v}: must be > 0"))?;
         }
@@ -856,9 +858,6 @@ impl Config {
         })?;
         check(c.backfill_jump_nats.is_finite() && c.backfill_jump_nats >= 0.0, || {
             format!("capsule.backfill_jump_nats = {}: must be >= 0", c.backfill_jump_nats)
-        })?;
-        check(c.dormant_gap_nats > 0.0, || {
-            format!("capsule.dormant_gap_nats = {}: must be > 0", c.dormant_gap_nats)
         })?;
         check(c.dormant_every >= 1, || {
             format!("capsule.dormant_every = {}: must be >= 1", c.dormant_every)
@@ -930,7 +929,7 @@ mod tests {
             ),
             (
                 "dormant_gap_nats = 10.0",
-                "dormant_gap_nats = nan",
+                "dormant_gap_nats = inf",
                 "capsule.dormant_gap_nats",
             ),
             ("dormant_every = 1", "dormant_every = 0", "capsule.dormant_every"),

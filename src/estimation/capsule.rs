@@ -63,9 +63,10 @@ struct Track {
     evidence: f64,
     lengths: VecDeque<Vec<f64>>,
     joints: Vec<JointRecord>,
-    /// The last fit's cost less the leading count's in that frame: what a frame the count
-    /// is not fitted in records for it.
-    lag: Option<f64>,
+    /// The leading count when this count was last fitted, and that fit's cost less the
+    /// leader's: a frame the count lapses in (under the same leader) records the leader's
+    /// cost there plus this.
+    lag: Option<(usize, f64)>,
 }
 
 /// One joint of a count's chain across the frames it was fitted in.
@@ -81,7 +82,8 @@ struct JointRecord {
 }
 
 /// A frame kept for refitting: its points, what held its fits, and each count's cost there
-/// (as scored: a count with no fit carries the next smaller count's).
+/// (as scored: a count with no fit carries the next smaller count's, a count that lapsed
+/// the leader's plus its lag).
 #[derive(Debug, Clone)]
 struct KeptFrame {
     index: usize,
@@ -1065,10 +1067,11 @@ impl Estimator for CapsuleEstimator {
         // one of those two is missing (the most links; the first frame).
         let mut fits: Vec<Option<Fit>> = vec![None; self.tracks.len()];
         let mut escaped = vec![f64::NEG_INFINITY; self.tracks.len()];
-        // A count with fewer links than the leader, far behind it, is fitted one frame in
-        // `dormant_every` (staggered); the frames between record its last lag behind the
-        // leader's fit. Counts above the leader are fitted every frame: their chains, merged
-        // down, are the smaller counts' best starts (skipping them cost counts).
+        // A count with fewer links than the leader, far behind it, lapses: it is fitted one
+        // frame in `dormant_every` (staggered), and the frames between record the leader's
+        // cost there plus its last lag. Counts above the leader are fitted every frame:
+        // their chains, merged down, are the smaller counts' best starts (letting them
+        // lapse cost counts).
         let mut lead = 0;
         for (i, t) in self.tracks.iter().enumerate() {
             if t.evidence > self.tracks[lead].evidence {
@@ -1076,23 +1079,26 @@ impl Estimator for CapsuleEstimator {
             }
         }
         let lead_evidence = self.tracks[lead].evidence;
-        let skipped: Vec<bool> = (self.tracks.iter().enumerate())
+        // The leader fits from its last chain, so its cost (what a lapse records) is there.
+        let lead_fits = self.tracks[lead].last.is_some();
+        let lapsed: Vec<bool> = (self.tracks.iter().enumerate())
             .map(|(i, t)| {
-                t.lag.is_some()
+                lead_fits
+                    && t.lag.is_some_and(|(l, _)| l == lead)
                     && i < lead
                     && (lead_evidence - t.evidence) / prm.temperature > prm.dormant_gap_nats
                     && !(self.frames as usize + i).is_multiple_of(prm.dormant_every)
             })
             .collect();
         for (i, track) in self.tracks.iter().enumerate().rev() {
-            if skipped[i] {
+            if lapsed[i] {
                 continue;
             }
             let n = self.min_links as usize + i;
             let mut starts_n: Vec<Fit> = Vec::new();
-            // A count not fitted this frame lends its last chain instead.
+            // A count that lapsed this frame lends its last chain instead.
             let above = match fits.get(i + 1) {
-                Some(None) if skipped[i + 1] => self.tracks[i + 1].last.as_ref(),
+                Some(None) if lapsed[i + 1] => self.tracks[i + 1].last.as_ref(),
                 f => f.and_then(Option::as_ref),
             };
             if let Some(Some(idx)) = starts.get(n).filter(|_| above.is_none() || track.last.is_none()) {
@@ -1138,9 +1144,9 @@ impl Estimator for CapsuleEstimator {
             fits[i] = starts_n.into_iter().min_by(|a, b| a.cost.total_cmp(&b.cost));
         }
         let lead_cost = fits[lead].as_ref().map(|f| f.cost);
-        // What a count not fitted this frame records: its last lag behind the leader.
-        let carried: Vec<Option<f64>> = (self.tracks.iter().zip(&skipped))
-            .map(|(t, &skip)| t.lag.zip(lead_cost).filter(|_| skip).map(|(l, c)| c + l))
+        // What a count that lapsed this frame records: the leader's cost plus its last lag.
+        let carried: Vec<Option<f64>> = (self.tracks.iter().zip(&lapsed))
+            .map(|(t, &lapse)| t.lag.zip(lead_cost).filter(|_| lapse).map(|((_, l), c)| c + l))
             .collect();
         // A frame the fewest links cannot be fitted to says nothing.
         let Some(mut below) = fits.first().and_then(|f| f.as_ref()).map(|f| f.cost).or(carried[0]) else {
@@ -1165,7 +1171,7 @@ impl Estimator for CapsuleEstimator {
             };
             below = best.cost;
             costs.push(best.cost);
-            track.lag = lead_cost.map(|l| best.cost - l);
+            track.lag = lead_cost.map(|l| (lead, best.cost - l));
             if tracing::enabled!(tracing::Level::TRACE) {
                 let f = |v: &mut dyn Iterator<Item = f64>| v.map(|x| format!("{x:.4}")).collect::<Vec<_>>().join(" ");
                 let lengths = f(&mut link_lengths(&best.verts));
@@ -1846,12 +1852,15 @@ mod tests {
 
     #[test]
     fn a_count_below_the_leader_far_behind_is_fitted_one_frame_in_dormant_every() {
-        let (lengths, bends) = (vec![0.4, 0.3, 0.25], vec![0.8, -0.9]);
+        // Four links: two counts below the leader trail it, so a lapsed count lends its
+        // chain to the one below. No refits, so that every kept cost is as recorded.
+        let (lengths, bends) = (vec![0.3, 0.25, 0.3, 0.2], vec![0.7, 0.6, -0.8]);
         let watched = |every: usize| {
             let cfg = Config::default();
             let prm = CapsuleConfig {
                 dormant_gap_nats: 1.0,
                 dormant_every: every,
+                backfill_jump_nats: 1e9,
                 ..cfg.capsule
             };
             let mut est = CapsuleEstimator::new(prm, cfg.geometric, [2, 6]);
@@ -1862,18 +1871,26 @@ mod tests {
         };
         let (every, each) = (watched(4), watched(1));
         for est in [&every, &each] {
-            assert_eq!(map_count(&est.estimate()), 3, "{:?}", est.estimate().log_likelihood);
+            assert_eq!(map_count(&est.estimate()), 4, "{:?}", est.estimate().log_likelihood);
             // The leader and the counts above it are fitted every frame.
-            for t in &est.tracks[1..] {
+            for t in &est.tracks[2..] {
                 assert_eq!(t.lengths.len(), 24);
             }
         }
-        // Two links trail from the first frames: fitted one frame in four after that.
-        let fitted = every.tracks[0].lengths.len();
-        assert!((6..=10).contains(&fitted), "{fitted} of 24 frames");
-        assert_eq!(each.tracks[0].lengths.len(), 24);
-        // The frames between record the count's last lag: the posterior stays where fitting
-        // every frame puts it (the trailing count at the failure share's floor in both).
+        for i in 0..2 {
+            // Two and three links trail from the first frames: fitted one frame in four
+            // after that; fitting every frame fits them every frame.
+            let fitted = every.tracks[i].lengths.len();
+            assert!((6..=10).contains(&fitted), "count {i}: {fitted} of 24 frames");
+            assert_eq!(each.tracks[i].lengths.len(), 24);
+            // A lapsed frame records the leader's cost plus the last fit's lag: the lag
+            // changes only where the count was fitted.
+            let lag: Vec<f64> = every.kept.iter().map(|k| k.costs[i] - k.costs[2]).collect();
+            let changes = 1 + lag.windows(2).filter(|w| (w[1] - w[0]).abs() > 1e-6).count();
+            assert_eq!(changes, fitted, "count {i}: {lag:?}");
+        }
+        // The posterior stays where fitting every frame puts it (the trailing counts at the
+        // failure share's floor in both).
         let (a, b) = (every.estimate().log_likelihood, each.estimate().log_likelihood);
         for (x, y) in a.iter().zip(&b) {
             assert!((x - y).abs() < 0.01, "{a:?} against {b:?}");
