@@ -1079,12 +1079,11 @@ impl Estimator for CapsuleEstimator {
             }
         }
         let lead_evidence = self.tracks[lead].evidence;
-        // The leader fits from its last chain, so its cost (what a lapse records) is there.
-        let lead_fits = self.tracks[lead].last.is_some();
+        // A lag measured against this leader means the leader was fitted then, so it has a
+        // last chain to fit from now, and a cost this frame for the lapse to record.
         let lapsed: Vec<bool> = (self.tracks.iter().enumerate())
             .map(|(i, t)| {
-                lead_fits
-                    && t.lag.is_some_and(|(l, _)| l == lead)
+                t.lag.is_some_and(|(l, _)| l == lead)
                     && i < lead
                     && (lead_evidence - t.evidence) / prm.temperature > prm.dormant_gap_nats
                     && !(self.frames as usize + i).is_multiple_of(prm.dormant_every)
