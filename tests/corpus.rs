@@ -227,6 +227,28 @@ fn a_shard_with_inconsistent_contents_is_rejected() {
     shard.sequences[2].frames[4].vertices[1][2] = f32::NAN;
     let e = decode_shard(&encode_shard(&shard)).unwrap_err();
     assert!(e.contains("frame 4: a time, joint position, vertex"), "{e}");
+    // Observability that the frames cannot back: seen in more frames than there are, or
+    // observable though never seen, or a bend past a straight fold.
+    let bad_flags = |edit: &dyn Fn(&mut morph::corpus::schema::ObservabilityRecord)| {
+        let mut shard = read_shard(path).unwrap();
+        edit(&mut shard.sequences[0].observability[0]);
+        decode_shard(&encode_shard(&shard)).unwrap_err()
+    };
+    let frames = read_shard(path).unwrap().sequences[0].frames.len();
+    let e = bad_flags(&|o| o.visible_frames = frames as u32 + 1);
+    assert!(
+        e.contains(&format!("joint 0 visible in {} of {frames} frames", frames + 1)),
+        "{e}"
+    );
+    let e = bad_flags(&|o| (o.visible_frames, o.observable) = (0, true));
+    assert!(
+        e.contains("joint 0 visible in 0 of") && e.contains("observable: true"),
+        "{e}"
+    );
+    let e = bad_flags(&|o| o.motion = f64::NAN);
+    assert!(e.contains("motion NaN"), "{e}");
+    let e = bad_flags(&|o| o.max_bend_rad = 4.0);
+    assert!(e.contains("joint 0 largest bend 4 rad"), "{e}");
 }
 
 #[test]

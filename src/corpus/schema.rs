@@ -536,6 +536,26 @@ impl SequenceRecord {
                 chain.dof()
             ));
         }
+        for (j, o) in self.observability.iter().enumerate() {
+            // A joint is observable only where it was seen.
+            let seen_ok = o.visible_frames as usize <= self.frames.len() && (o.visible_frames > 0 || !o.observable);
+            if !(seen_ok && o.motion.is_finite() && o.motion >= 0.0) {
+                return Err(format!(
+                    "sequence {}: joint {j} visible in {} of {} frames (observable: {}), motion {}",
+                    self.id,
+                    o.visible_frames,
+                    self.frames.len(),
+                    o.observable,
+                    o.motion
+                ));
+            }
+            if !(o.max_bend_rad.is_finite() && (0.0..=std::f64::consts::PI).contains(&o.max_bend_rad)) {
+                return Err(format!(
+                    "sequence {}: joint {j} largest bend {} rad (must lie in [0, π])",
+                    self.id, o.max_bend_rad
+                ));
+            }
+        }
         for (i, f) in self.frames.iter().enumerate() {
             let finite = |v: &[[f32; 3]]| v.iter().flatten().all(|x| x.is_finite());
             let bad = if f.frame as usize != i {
