@@ -445,7 +445,7 @@ pub struct EstimateBench {
     /// Same, 90th percentile, ms.
     pub frame_ms_p90: f64,
     /// Same, mean, ms: what a stream of frames costs on average (the capsule fits a
-    /// trailing count one frame in `capsule.dormant_every`, so frames differ in cost).
+    /// trailing count one frame in `capsule.lapse_every`, so frames differ in cost).
     pub frame_ms_mean: f64,
     /// Every part's `observe` alone (the per-frame fit), median, ms.
     pub observe_ms_median: f64,

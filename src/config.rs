@@ -81,12 +81,15 @@ pub struct CapsuleConfig {
     pub backfill_jump_nats: f64,
     /// A count with fewer links than the leading count, whose evidence (over the
     /// temperature) trails the leader's by more than this, is fitted one frame in
-    /// `dormant_every`, nats.
-    pub dormant_gap_nats: f64,
-    /// A count that trails as `dormant_gap_nats` says is fitted one frame in this many
-    /// (1: every count every frame).
-    pub dormant_every: usize,
+    /// `lapse_every`, nats.
+    pub lapse_gap_nats: f64,
+    /// A count that trails as `lapse_gap_nats` says is fitted one frame in this many
+    /// (1: every count every frame; at most `MAX_LAPSE_EVERY`).
+    pub lapse_every: usize,
 }
+
+/// The most frames `capsule.lapse_every` may space a lapsed count's fits (a second at 30 Hz).
+pub const MAX_LAPSE_EVERY: usize = 30;
 
 impl Default for CapsuleConfig {
     fn default() -> Self {
@@ -838,7 +841,7 @@ impl Config {
             ("joint_penalty", c.joint_penalty),
             ("frame_floor_nats", c.frame_floor_nats),
             ("temperature", c.temperature),
-            ("dormant_gap_nats", c.dormant_gap_nats),
+            ("lapse_gap_nats", c.lapse_gap_nats),
         ] {
             check(v.is_finite() && v > 0.0, || format!("capsule.{k} = {v}: must be > 0"))?;
         }
@@ -859,8 +862,11 @@ impl Config {
         check(c.backfill_jump_nats.is_finite() && c.backfill_jump_nats >= 0.0, || {
             format!("capsule.backfill_jump_nats = {}: must be >= 0", c.backfill_jump_nats)
         })?;
-        check(c.dormant_every >= 1, || {
-            format!("capsule.dormant_every = {}: must be >= 1", c.dormant_every)
+        check((1..=MAX_LAPSE_EVERY).contains(&c.lapse_every), || {
+            format!(
+                "capsule.lapse_every = {}: must lie in [1, {MAX_LAPSE_EVERY}]",
+                c.lapse_every
+            )
         })?;
         // Each kept frame holds max_points points of eight f64 fields.
         check(
@@ -928,11 +934,12 @@ mod tests {
                 "capsule.backfill_jump_nats",
             ),
             (
-                "dormant_gap_nats = 10.0",
-                "dormant_gap_nats = inf",
-                "capsule.dormant_gap_nats",
+                "lapse_gap_nats = 10.0",
+                "lapse_gap_nats = inf",
+                "capsule.lapse_gap_nats",
             ),
-            ("dormant_every = 1", "dormant_every = 0", "capsule.dormant_every"),
+            ("lapse_every = 4", "lapse_every = 0", "capsule.lapse_every"),
+            ("lapse_every = 4", "lapse_every = 31", "capsule.lapse_every"),
             (
                 "backfill_frames = 100",
                 "backfill_frames = 100000",

@@ -1068,7 +1068,7 @@ impl Estimator for CapsuleEstimator {
         let mut fits: Vec<Option<Fit>> = vec![None; self.tracks.len()];
         let mut escaped = vec![f64::NEG_INFINITY; self.tracks.len()];
         // A count with fewer links than the leader, far behind it, lapses: it is fitted one
-        // frame in `dormant_every` (staggered), and the frames between record the leader's
+        // frame in `lapse_every` (staggered), and the frames between record the leader's
         // cost there plus its last lag. Counts above the leader are fitted every frame:
         // their chains, merged down, are the smaller counts' best starts (letting them
         // lapse cost counts).
@@ -1085,8 +1085,8 @@ impl Estimator for CapsuleEstimator {
             .map(|(i, t)| {
                 t.lag.is_some_and(|(l, _)| l == lead)
                     && i < lead
-                    && (lead_evidence - t.evidence) / prm.temperature > prm.dormant_gap_nats
-                    && !(self.frames as usize + i).is_multiple_of(prm.dormant_every)
+                    && (lead_evidence - t.evidence) / prm.temperature > prm.lapse_gap_nats
+                    && !(self.frames as usize + i).is_multiple_of(prm.lapse_every)
             })
             .collect();
         for (i, track) in self.tracks.iter().enumerate().rev() {
@@ -1850,15 +1850,15 @@ mod tests {
     }
 
     #[test]
-    fn a_count_below_the_leader_far_behind_is_fitted_one_frame_in_dormant_every() {
+    fn a_count_below_the_leader_far_behind_is_fitted_one_frame_in_lapse_every() {
         // Four links: two counts below the leader trail it, so a lapsed count lends its
         // chain to the one below. No refits, so that every kept cost is as recorded.
         let (lengths, bends) = (vec![0.3, 0.25, 0.3, 0.2], vec![0.7, 0.6, -0.8]);
         let watched = |every: usize| {
             let cfg = Config::default();
             let prm = CapsuleConfig {
-                dormant_gap_nats: 1.0,
-                dormant_every: every,
+                lapse_gap_nats: 1.0,
+                lapse_every: every,
                 backfill_jump_nats: 1e9,
                 ..cfg.capsule
             };
