@@ -16,6 +16,10 @@ use crate::estimation::{ArmFrame, Estimate, Estimator, Hypothesis, JointEstimate
 use crate::stats::{median_deviation_sorted, quantile_sorted};
 
 type V = Vector3<f64>;
+/// The cost pass's arithmetic: twice the lanes of f64 down the arrays. Coordinates are
+/// held relative to the cloud's own origin (an arm's length off at most), where f32 rounds
+/// to well under a micrometre against the sensor's millimetres; the cost is summed in f64.
+type F = f32;
 
 /// The base stands still: a prior of this sigma ties each frame's base to the contact.
 const BASE_SIGMA_M: f64 = 0.01;
@@ -238,52 +242,54 @@ impl Sample {
     }
 
     /// Sigma of the point's distance along the surface normal `normal` (unit; zero when the
-    /// point lies on a link's axis, read as head-on).
+    /// point lies on a link's axis, read as head-on), in the cost pass's arithmetic.
     #[cfg(test)]
     fn sigma(&self, normal: &V) -> f64 {
-        let at = (self.at.x, self.at.y, self.at.z);
-        let noise = [self.range, self.axial, self.grazing, self.lateral, self.floor];
-        sigma_along(at, (normal.x, normal.y, normal.z), noise)
+        let cloud = Cloud::new([*self]);
+        let ray = (cloud.ray[0][0], cloud.ray[1][0], cloud.ray[2][0]);
+        let u = (normal.x as F, normal.y as F, normal.z as F);
+        let noise = [cloud.axial[0], cloud.grazing[0], cloud.lateral[0], cloud.floor[0]];
+        f64::from(sigma_along(ray, u, noise))
     }
 }
 
 /// Sigma of a point's distance along the unit normal `u` (zero when the point lies on a
-/// link's axis, read as head-on), from its position `at` and its `Sample` terms `[range,
-/// axial, grazing, lateral, floor]`. Scalar arithmetic, inlined into the cost pass's loop
-/// down arrays, which vectorises it.
+/// link's axis, read as head-on), from the unit `ray` from the camera to the point (zero
+/// at the camera) and its `Sample` terms `[axial, grazing, lateral, floor]`. Scalar
+/// arithmetic, inlined into the cost pass's loop down arrays, which vectorises it.
 #[inline(always)]
-fn sigma_along(at: (f64, f64, f64), u: (f64, f64, f64), [range, axial, grazing, lateral, floor]: [f64; 5]) -> f64 {
-    let facing = range > 1e-12 && u.0 * u.0 + u.1 * u.1 + u.2 * u.2 > 0.5;
+fn sigma_along(ray: (F, F, F), u: (F, F, F), [axial, grazing, lateral, floor]: [F; 4]) -> F {
+    let facing = ray.0 * ray.0 + ray.1 * ray.1 + ray.2 * ray.2 > 0.5 && u.0 * u.0 + u.1 * u.1 + u.2 * u.2 > 0.5;
     let cos = if facing {
-        ((u.0 * at.0 + u.1 * at.1 + u.2 * at.2) / range).abs().min(1.0)
+        (u.0 * ray.0 + u.1 * ray.1 + u.2 * ray.2).abs().min(1.0)
     } else {
         1.0
     };
-    let grazed = cos < MAX_INCIDENCE_COS;
-    let theta = if grazed { MAX_INCIDENCE_RAD } else { acos_unit(cos) };
-    let cos = if grazed { MAX_INCIDENCE_COS } else { cos };
+    let grazed = cos < MAX_INCIDENCE_COS as F;
+    let theta = if grazed { MAX_INCIDENCE_RAD as F } else { acos_unit(cos) };
+    let cos = if grazed { MAX_INCIDENCE_COS as F } else { cos };
     // The jitter lies in the image plane: its share of the normal is the normal's part
     // across the optical axis.
     let across = if facing { (1.0 - u.2 * u.2).max(0.0) } else { 0.0 };
-    let g = std::f64::consts::FRAC_PI_2 - theta;
+    let g = std::f32::consts::FRAC_PI_2 - theta;
     let axial = axial + grazing * theta * theta / (g * g);
     (axial * axial * cos * cos + lateral * lateral * across)
         .sqrt()
         .max(floor)
 }
 
-/// `acos` on [0, 1] to 2e-8 rad (Abramowitz and Stegun 4.4.46): libm's took a tenth of
-/// the frame, read once per point per cost pass.
+/// `acos` on [0, 1] to 2e-8 rad in exact arithmetic, f32's rounding on top (Abramowitz
+/// and Stegun 4.4.46): libm's took a tenth of the frame, read once per point per cost pass.
 #[inline]
-fn acos_unit(x: f64) -> f64 {
-    const A: [f64; 8] = [
-        1.570_796_305_0,
-        -0.214_598_801_6,
-        0.088_978_987_4,
-        -0.050_174_304_6,
-        0.030_891_881_0,
-        -0.017_088_125_6,
-        0.006_670_090_1,
+fn acos_unit(x: F) -> F {
+    const A: [F; 8] = [
+        1.570_796_3,
+        -0.214_598_8,
+        0.088_978_99,
+        -0.050_174_303,
+        0.030_891_88,
+        -0.017_088_126,
+        0.006_670_09,
         -0.001_262_491_1,
     ];
     let poly = A.iter().rev().fold(0.0, |acc, &a| acc * x + a);
@@ -375,8 +381,8 @@ fn seg_closest(p: &V, a: &V, b: &V) -> (f64, V, f64) {
 }
 
 /// Huber cost and IRLS weight of a normalised residual.
-#[inline]
-fn huber(x: f64, c: f64) -> (f64, f64) {
+#[inline(always)]
+fn huber(x: F, c: F) -> (F, F) {
     let a = x.abs();
     if a <= c {
         (0.5 * x * x, 1.0)
@@ -389,59 +395,83 @@ fn huber(x: f64, c: f64) -> (f64, f64) {
 /// inverse of its squared length (0 when degenerate) and its radius.
 #[derive(Debug, Clone, Copy)]
 struct Capsule {
-    a: V,
-    ab: V,
-    inv_l2: f64,
-    r: f64,
+    a: [F; 3],
+    ab: [F; 3],
+    inv_l2: F,
+    r: F,
 }
 
-/// The chain's capsules, computed once per cost pass rather than once per point (into the
-/// pass's kept buffer, so no allocation either).
-fn capsules<'a>(verts: &'a [V], radii: &'a [f64]) -> impl Iterator<Item = Capsule> + 'a {
-    radii.iter().enumerate().map(|(k, &r)| {
+/// The chain's capsules relative to `origin`, computed once per cost pass rather than once
+/// per point (into the pass's kept buffer, so no allocation either).
+fn capsules<'a>(verts: &'a [V], radii: &'a [f64], origin: V) -> impl Iterator<Item = Capsule> + 'a {
+    radii.iter().enumerate().map(move |(k, &r)| {
         let ab = verts[k + 1] - verts[k];
         let l2 = ab.norm_squared();
+        let a = verts[k] - origin;
         Capsule {
-            a: verts[k],
-            ab,
-            inv_l2: if l2 > 1e-18 { 1.0 / l2 } else { 0.0 },
-            r,
+            a: [a.x as F, a.y as F, a.z as F],
+            ab: [ab.x as F, ab.y as F, ab.z as F],
+            inv_l2: if l2 > 1e-18 { (1.0 / l2) as F } else { 0.0 },
+            r: r as F,
         }
     })
 }
 
-/// A frame's samples, laid out one array a field (coordinates and noise terms): the cost
-/// pass runs down whole arrays, which the compiler vectorises, rather than point by point.
+/// A frame's samples, laid out one array a field (coordinates relative to `origin`, the
+/// unit ray from the camera and the noise terms): the cost pass runs down whole arrays,
+/// which the compiler vectorises, rather than point by point.
 #[derive(Debug, Clone, Default)]
 struct Cloud {
-    xyz: [Vec<f64>; 3],
-    range: Vec<f64>,
-    axial: Vec<f64>,
-    grazing: Vec<f64>,
-    lateral: Vec<f64>,
-    floor: Vec<f64>,
+    /// The samples' coordinate-wise median: a far stray point cannot move it.
+    origin: V,
+    xyz: [Vec<F>; 3],
+    ray: [Vec<F>; 3],
+    axial: Vec<F>,
+    grazing: Vec<F>,
+    lateral: Vec<F>,
+    floor: Vec<F>,
 }
 
 impl Cloud {
     /// `samples`, laid out by field.
     fn new(samples: impl IntoIterator<Item = Sample>) -> Self {
-        let mut cloud = Self::default();
-        for s in samples {
-            for (axis, v) in cloud.xyz.iter_mut().zip(s.at.iter()) {
-                axis.push(*v);
+        let samples: Vec<Sample> = samples.into_iter().collect();
+        let mut origin = V::zeros();
+        if !samples.is_empty() {
+            for (a, o) in origin.iter_mut().enumerate() {
+                let mut c: Vec<f64> = samples.iter().map(|s| s.at[a]).collect();
+                let mid = c.len() / 2;
+                *o = *c.select_nth_unstable_by(mid, f64::total_cmp).1;
             }
-            cloud.range.push(s.range);
-            cloud.axial.push(s.axial);
-            cloud.grazing.push(s.grazing);
-            cloud.lateral.push(s.lateral);
-            cloud.floor.push(s.floor);
+        }
+        let mut cloud = Self {
+            origin,
+            ..Self::default()
+        };
+        for s in &samples {
+            let rel = s.at - origin;
+            let ray = if s.range > 1e-12 { s.at / s.range } else { V::zeros() };
+            for a in 0..3 {
+                cloud.xyz[a].push(rel[a] as F);
+                cloud.ray[a].push(ray[a] as F);
+            }
+            cloud.axial.push(s.axial as F);
+            cloud.grazing.push(s.grazing as F);
+            cloud.lateral.push(s.lateral as F);
+            cloud.floor.push(s.floor as F);
         }
         cloud
     }
 
     /// Number of samples.
     fn len(&self) -> usize {
-        self.range.len()
+        self.floor.len()
+    }
+
+    /// Sample `i`'s position, metres (the camera's frame).
+    fn at(&self, i: usize) -> V {
+        let [x, y, z] = &self.xyz;
+        self.origin + V::new(f64::from(x[i]), f64::from(y[i]), f64::from(z[i]))
     }
 }
 
@@ -452,14 +482,14 @@ impl Cloud {
 #[derive(Debug, Clone, Default)]
 struct Nearest {
     caps: Vec<Capsule>,
-    link: Vec<usize>,
-    t: Vec<f64>,
-    off: [Vec<f64>; 3],
-    dist: Vec<f64>,
-    sdf: Vec<f64>,
-    normal: [Vec<f64>; 3],
-    sigma: Vec<f64>,
-    cost: Vec<f64>,
+    link: Vec<u32>,
+    t: Vec<F>,
+    off: [Vec<F>; 3],
+    dist: Vec<F>,
+    sdf: Vec<F>,
+    normal: [Vec<F>; 3],
+    sigma: Vec<F>,
+    cost: Vec<F>,
 }
 
 impl Nearest {
@@ -468,7 +498,7 @@ impl Nearest {
     fn search(&mut self, cloud: &Cloud, verts: &[V], radii: &[f64]) {
         let m = cloud.len();
         self.caps.clear();
-        self.caps.extend(capsules(verts, radii));
+        self.caps.extend(capsules(verts, radii, cloud.origin));
         // Sized, not filled: the scan writes every entry.
         self.link.resize(m, 0);
         for v in [&mut self.t, &mut self.dist, &mut self.sdf]
@@ -506,13 +536,14 @@ impl Nearest {
     #[inline(always)]
     fn score(&mut self, cloud: &Cloud, c: f64) {
         let m = cloud.len();
+        let c = c as F;
         // Sized, not filled: the loop writes every entry.
         for v in [&mut self.sigma, &mut self.cost].into_iter().chain(&mut self.normal) {
             v.resize(m, 0.0);
         }
-        let [x, y, z] = &cloud.xyz;
-        let (x, y, z) = (&x[..m], &y[..m], &z[..m]);
-        let (range, axial, grazing) = (&cloud.range[..m], &cloud.axial[..m], &cloud.grazing[..m]);
+        let [rx, ry, rz] = &cloud.ray;
+        let (rx, ry, rz) = (&rx[..m], &ry[..m], &rz[..m]);
+        let (axial, grazing) = (&cloud.axial[..m], &cloud.grazing[..m]);
         let (lateral, floor) = (&cloud.lateral[..m], &cloud.floor[..m]);
         let [ox, oy, oz] = &self.off;
         let (ox, oy, oz, dist, sdf) = (&ox[..m], &oy[..m], &oz[..m], &self.dist[..m], &self.sdf[..m]);
@@ -528,8 +559,8 @@ impl Nearest {
                 (0.0, 0.0, 0.0)
             };
             (nx[i], ny[i], nz[i]) = (ux, uy, uz);
-            let noise = [range[i], axial[i], grazing[i], lateral[i], floor[i]];
-            let s = sigma_along((x[i], y[i], z[i]), (ux, uy, uz), noise);
+            let noise = [axial[i], grazing[i], lateral[i], floor[i]];
+            let s = sigma_along((rx[i], ry[i], rz[i]), (ux, uy, uz), noise);
             sigma[i] = s;
             cost[i] = huber(sdf[i] / s, c).0;
         }
@@ -541,18 +572,18 @@ impl Nearest {
     #[cfg(test)]
     fn contacts(&self) -> impl Iterator<Item = Contact> + '_ {
         let [nx, ny, nz] = &self.normal;
-        let normals = nx.iter().zip(ny).zip(nz).map(|((x, y), z)| V::new(*x, *y, *z));
+        let normals = (nx.iter().zip(ny).zip(nz)).map(|((x, y), z)| V::new((*x).into(), (*y).into(), (*z).into()));
         self.link
             .iter()
             .zip(&self.t)
             .zip(normals)
             .zip(self.sdf.iter().zip(&self.sigma))
             .map(|(((&link, &t), normal), (&sdf, &sigma))| Contact {
-                link,
-                t,
+                link: link as usize,
+                t: t.into(),
                 normal,
-                sdf,
-                sigma,
+                sdf: sdf.into(),
+                sigma: sigma.into(),
             })
     }
 }
@@ -561,11 +592,11 @@ impl Nearest {
 /// of the closest point on its axis, the offset from there out to the point, its length
 /// and the signed distance.
 struct Scan<'a> {
-    link: &'a mut [usize],
-    t: &'a mut [f64],
-    off: [&'a mut [f64]; 3],
-    dist: &'a mut [f64],
-    sdf: &'a mut [f64],
+    link: &'a mut [u32],
+    t: &'a mut [F],
+    off: [&'a mut [F]; 3],
+    dist: &'a mut [F],
+    sdf: &'a mut [F],
 }
 
 /// Each point's nearest of `caps` (the first of equals), its nearest so far held in
@@ -574,7 +605,7 @@ struct Scan<'a> {
 /// `N` is the number of capsules (0: any), so that the capsules' loop unrolls and the
 /// points' loop vectorises.
 #[inline(always)]
-fn scan<const N: usize>(caps: &[Capsule], [x, y, z]: [&[f64]; 3], out: Scan<'_>) {
+fn scan<const N: usize>(caps: &[Capsule], [x, y, z]: [&[F]; 3], out: Scan<'_>) {
     let caps = if N > 0 { &caps[..N] } else { caps };
     let Scan {
         link,
@@ -594,15 +625,15 @@ fn scan<const N: usize>(caps: &[Capsule], [x, y, z]: [&[f64]; 3], out: Scan<'_>)
         &mut sdf[..m],
     );
     for i in 0..m {
-        let (mut bk, mut bt, mut bq, mut bd, mut bs) = (0, 0.0, (0.0, 0.0, 0.0), 0.0, f64::INFINITY);
+        let (mut bk, mut bt, mut bq, mut bd, mut bs) = (0, 0.0, (0.0, 0.0, 0.0), 0.0, F::INFINITY);
         for (k, cap) in caps.iter().enumerate() {
-            let (a, ab) = (cap.a, cap.ab);
-            let (px, py, pz) = (x[i] - a.x, y[i] - a.y, z[i] - a.z);
-            let tk = ((px * ab.x + py * ab.y + pz * ab.z) * cap.inv_l2).clamp(0.0, 1.0);
-            let q = (px - ab.x * tk, py - ab.y * tk, pz - ab.z * tk);
+            let ([ax, ay, az], [bx, by, bz]) = (cap.a, cap.ab);
+            let (px, py, pz) = (x[i] - ax, y[i] - ay, z[i] - az);
+            let tk = ((px * bx + py * by + pz * bz) * cap.inv_l2).clamp(0.0, 1.0);
+            let q = (px - bx * tk, py - by * tk, pz - bz * tk);
             let s = (q.0 * q.0 + q.1 * q.1 + q.2 * q.2).sqrt() - cap.r;
             let take = k == 0 || s < bs;
-            bk = if take { k } else { bk };
+            bk = if take { k as u32 } else { bk };
             bt = if take { tk } else { bt };
             bq = if take { q } else { bq };
             bd = if take { s + cap.r } else { bd };
@@ -656,27 +687,38 @@ fn chain_cost_avx2(cloud: &Cloud, verts: &[V], radii: &[f64], c: f64, near: &mut
 fn chain_cost_body(cloud: &Cloud, verts: &[V], radii: &[f64], c: f64, near: &mut Nearest) -> f64 {
     near.search(cloud, verts, radii);
     near.score(cloud, c);
-    let mut huber_sum = 0.0;
-    let mut ln_sum = 0.0;
-    // The log sigmas are summed as the logs of products of 16 ratios (each at least 1 and,
-    // short of points a million kilometres off, too small for 16 to overflow): one log per
-    // 16 points, not per point.
-    for ((cost, sigma), floor) in near
-        .cost
-        .chunks(16)
-        .zip(near.sigma.chunks(16))
-        .zip(cloud.floor.chunks(16))
-    {
-        let mut product = 1.0;
-        for ((h, s), f) in cost.iter().zip(sigma).zip(floor) {
-            huber_sum += h;
-            product *= s / f;
+    let m = cloud.len();
+    let (cost, sigma, floor) = (&near.cost[..m], &near.sigma[..m], &cloud.floor[..m]);
+    let (mut huber_sum, mut ln_sum) = (0.0, 0.0);
+    // Runs of RUN points, each summed in LANES lanes (which vectorise) and added in f64. The
+    // log sigmas are summed as the log of each run's product of ratios (each at least 1;
+    // a lane multiplies four in f32 and the lanes multiply in f64, which overflow only for
+    // points tens of kilometres off, read one by one): one log a run, not one a point.
+    const LANES: usize = 8;
+    const RUN: usize = 4 * LANES;
+    let whole = m - m % RUN;
+    let ratio = |i: usize| f64::from(sigma[i]) / f64::from(floor[i]);
+    for r in (0..whole).step_by(RUN) {
+        let (h, s, f) = (&cost[r..r + RUN], &sigma[r..r + RUN], &floor[r..r + RUN]);
+        let (mut lane_h, mut lane_p) = ([0.0 as F; LANES], [1.0 as F; LANES]);
+        for g in 0..RUN / LANES {
+            for l in 0..LANES {
+                let i = g * LANES + l;
+                lane_h[l] += h[i];
+                lane_p[l] *= s[i] / f[i];
+            }
         }
+        huber_sum += lane_h.iter().map(|&x| f64::from(x)).sum::<f64>();
+        let product: f64 = lane_p.iter().map(|&x| f64::from(x)).product();
         ln_sum += if product.is_finite() {
             product.ln()
         } else {
-            sigma.iter().zip(floor).map(|(s, f)| (s / f).ln()).sum()
+            (r..r + RUN).map(|i| ratio(i).ln()).sum()
         };
+    }
+    for i in whole..m {
+        huber_sum += f64::from(cost[i]);
+        ln_sum += ratio(i).ln();
     }
     huber_sum + ln_sum
 }
@@ -803,14 +845,9 @@ fn refine(
     if len > 1e-9 {
         let u = axis / len;
         // `near` holds the contacts of the chain as it stands.
-        let [x, y, z] = &cloud.xyz;
-        let farthest = x
-            .iter()
-            .zip(y)
-            .zip(z)
-            .zip(&near.link)
-            .filter(|(_, link)| **link == n - 1)
-            .map(|(((x, y), z), _)| (V::new(*x, *y, *z) - a).dot(&u))
+        let farthest = (near.link.iter().enumerate())
+            .filter(|&(_, &link)| link as usize == n - 1)
+            .map(|(i, _)| (cloud.at(i) - a).dot(&u))
             .fold(f64::NEG_INFINITY, f64::max);
         if farthest.is_finite() && farthest > 0.0 && farthest < len {
             verts[n] = a + u * farthest;
@@ -829,17 +866,22 @@ fn link_sums(near: &Nearest, c: f64) -> Vec<LinkSums> {
     if std::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU has just been seen to support AVX2, all that the function enables.
         unsafe { link_sums_avx2(near, c, &mut sums) };
-        return sums;
+        return widened(&sums);
     }
     link_sums_body(near, c, &mut sums);
-    sums
+    widened(&sums)
 }
 
-/// `link_sums_body` compiled for AVX2: each point's 32 sums are added four lanes at a time.
+/// The pass's sums in f64, for the normal equations.
+fn widened(sums: &[[F; LINK_SUMS]]) -> Vec<LinkSums> {
+    sums.iter().map(|s| s.map(f64::from)).collect()
+}
+
+/// `link_sums_body` compiled for AVX2: each point's 32 sums are added eight lanes at a time.
 /// Every sum still adds its points in order, so the bits are the baseline build's.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn link_sums_avx2(near: &Nearest, c: f64, sums: &mut [LinkSums]) {
+fn link_sums_avx2(near: &Nearest, c: f64, sums: &mut [[F; LINK_SUMS]]) {
     link_sums_body(near, c, sums)
 }
 
@@ -860,13 +902,16 @@ type LinkSums = [f64; LINK_SUMS];
 
 /// `link_sums` for any CPU.
 #[inline(always)]
-fn link_sums_body(near: &Nearest, c: f64, sums: &mut [LinkSums]) {
+fn link_sums_body(near: &Nearest, c: f64, sums: &mut [[F; LINK_SUMS]]) {
     let m = near.link.len();
+    let c = c as F;
     let (link, t, sdf, sigma) = (&near.link[..m], &near.t[..m], &near.sdf[..m], &near.sigma[..m]);
     let [nx, ny, nz] = &near.normal;
     let (nx, ny, nz) = (&nx[..m], &ny[..m], &nz[..m]);
     for i in 0..m {
-        // The sigma is held for the step (iteratively reweighted).
+        // The sigma is held for the step (iteratively reweighted). Summed in f32: the sums
+        // set the step, not the cost it is judged by, and f32's rounding moves the step by
+        // far less than a micrometre.
         let inv = 1.0 / sigma[i];
         let (_, w) = huber(sdf[i] * inv, c);
         let q = w * inv * inv;
@@ -876,7 +921,7 @@ fn link_sums_body(near: &Nearest, c: f64, sums: &mut [LinkSums]) {
         let uu = [ux * ux, ux * uy, ux * uz, uy * uy, uy * uz, uz * uz];
         let (a, b, cc) = (q * omt * omt, q * t * omt, q * t * t);
         let vs = [q * omt, q * t, e * omt, e * t];
-        let acc = &mut sums[link[i]];
+        let acc = &mut sums[link[i] as usize];
         for (j, &f) in [a, b, cc].iter().enumerate() {
             for (slot, &x) in acc[6 * j..6 * j + 6].iter_mut().zip(&uu) {
                 *slot += f * x;
@@ -1562,15 +1607,17 @@ mod tests {
                 .map(|j| seg_closest(p, &verts[j], &verts[j + 1]).2 - radii[j])
                 .collect();
             let best = sdfs.iter().copied().fold(f64::INFINITY, f64::min);
+            // f32 relative to the cloud's origin: to a micrometre, so a capsule within that
+            // of the nearest may be taken for it.
             assert!(
-                (sdf - best).abs() < 1e-12 && (sdfs[k] - best).abs() < 1e-12,
+                (sdf - best).abs() < 1e-6 && (sdfs[k] - best).abs() < 1e-6,
                 "{p:?}: {sdfs:?} against {k} {sdf}"
             );
             let (t_ref, c, d) = seg_closest(p, &verts[k], &verts[k + 1]);
-            assert!((t - t_ref).abs() < 1e-12, "{t} against {t_ref}");
+            assert!((t - t_ref).abs() < 1e-5, "{t} against {t_ref}");
             // The unit direction out to the point, zero where the point sits on the axis.
-            let expected = if d > 1e-12 { (p - c) / d } else { V::zeros() };
-            assert!((u - expected).norm() < 1e-9, "{u:?} against {expected:?}");
+            let expected = if d > 1e-6 { (p - c) / d } else { V::zeros() };
+            assert!((u - expected).norm() < 1e-4, "{u:?} against {expected:?}");
         }
     }
 
@@ -1639,7 +1686,7 @@ mod tests {
         let (mut want_h, mut want_g) = (DMatrix::<f64>::zeros(dim, dim), DVector::<f64>::zeros(dim));
         for p in near.contacts() {
             let r = p.sdf / p.sigma;
-            let (_, w) = huber(r, c);
+            let w = f64::from(huber(r as F, c as F).1);
             let mut jac = DVector::<f64>::zeros(dim);
             for a in 0..3 {
                 jac[3 * p.link + a] = -(1.0 - p.t) * p.normal[a] / p.sigma;
@@ -1649,13 +1696,14 @@ mod tests {
             want_h.ger(w, &jac, &jac, 1.0);
             want_g.axpy(w * r, &jac, 1.0);
         }
-        assert!((&h - &want_h).norm() <= 1e-12 * want_h.norm(), "{h} against {want_h}");
-        assert!((&g - &want_g).norm() <= 1e-12 * want_g.norm(), "{g} against {want_g}");
+        // Summed in f32, so to f32's rounding over the points.
+        assert!((&h - &want_h).norm() <= 1e-5 * want_h.norm(), "{h} against {want_h}");
+        assert!((&g - &want_g).norm() <= 1e-5 * want_h.norm(), "{g} against {want_g}");
         // The sums the step reads are the baseline build's bits, whichever build ran.
         let mut plain = vec![[0.0; LINK_SUMS]; n];
         link_sums_body(&near, c, &mut plain);
         let bits = |s: &[LinkSums]| s.iter().flatten().map(|x| x.to_bits()).collect::<Vec<_>>();
-        assert_eq!(bits(&link_sums(&near, c)), bits(&plain));
+        assert_eq!(bits(&link_sums(&near, c)), bits(&widened(&plain)));
     }
 
     #[test]
@@ -1678,9 +1726,9 @@ mod tests {
 
     #[test]
     fn the_cost_pass_sums_each_points_terms() {
-        // 40 points (two whole chunks of 16 and a part) at and around a bent chain, against
-        // a point-by-point sum; the second chunk's points so far off that the product of
-        // their sigma ratios overflows, read by the per-point fallback.
+        // 40 points (a whole run of 32 and a part) at and around a bent chain, against a
+        // point-by-point sum; the run's last 16 so far off that the product of their sigma
+        // ratios overflows, read by the per-point fallback.
         let verts = [V::new(0.0, 0.0, 1.5), V::new(0.0, 0.0, 1.9), V::new(0.3, 0.1, 2.0)];
         let radii = [0.03, 0.02];
         let mut samples: Vec<Sample> = (0..40)
@@ -1691,26 +1739,23 @@ mod tests {
             })
             .collect();
         for (i, s) in samples[16..32].iter_mut().enumerate() {
-            *s = Sample::new(V::new(i as f64, 0.0, 1e12), 0.0022, 0.0015, 1.0);
+            *s = Sample::new(V::new(i as f64, 0.0, 2e10), 0.0022, 0.0015, 1.0);
         }
-        let caps: Vec<Capsule> = capsules(&verts, &radii).collect();
         let reference: f64 = samples
             .iter()
             .map(|p| {
-                let (k, sdf) = caps
-                    .iter()
-                    .enumerate()
-                    .map(|(k, c)| (k, seg_closest(&p.at, &c.a, &(c.a + c.ab)).2 - c.r))
+                let (k, sdf) = (0..radii.len())
+                    .map(|k| (k, seg_closest(&p.at, &verts[k], &verts[k + 1]).2 - radii[k]))
                     .fold((0, f64::INFINITY), |b, x| if x.1 < b.1 { x } else { b });
-                let (_, closest, d) = seg_closest(&p.at, &caps[k].a, &(caps[k].a + caps[k].ab));
+                let (_, closest, d) = seg_closest(&p.at, &verts[k], &verts[k + 1]);
                 let sigma = p.sigma(&((p.at - closest) / d));
-                huber(sdf / sigma, 2.0).0 + (sigma / p.floor).ln()
+                f64::from(huber((sdf / sigma) as F, 2.0).0) + (sigma / p.floor).ln()
             })
             .sum();
         let cost = chain_cost(&Cloud::new(samples), &verts, &radii, 2.0);
         assert!(cost.is_finite(), "{cost}");
         assert!(
-            (cost - reference).abs() < 1e-9 * reference.abs(),
+            (cost - reference).abs() < 1e-5 * reference.abs(),
             "{cost} against {reference}"
         );
     }
@@ -1726,7 +1771,7 @@ mod tests {
         let n = -at.normalize();
         let facing = p.sigma(&n);
         let expected = ((0.0017 * at.norm() / at.z).powi(2) + (0.0044f64).powi(2) * (1.0 - n.z * n.z)).sqrt();
-        assert!((facing - expected).abs() < 1e-9, "{facing} against {expected}");
+        assert!((facing - expected).abs() < 1e-8, "{facing} against {expected}");
         // The lateral jitter is in the image plane, sized by the depth: 4.4 mm at 2 m for a
         // normal across the optical axis that the ray meets at 80 degrees or more.
         let across = p.sigma(&V::new(0.0, 1.0, 0.0));
