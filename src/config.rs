@@ -845,6 +845,14 @@ impl Config {
         ] {
             check(v.is_finite() && v > 0.0, || format!("capsule.{k} = {v}: must be > 0"))?;
         }
+        // The fit sums 1/sigma² in f32, which overflows for sigmas under about 1e-19 m; a
+        // floor of a nanometre is already far below any sensor's.
+        check(c.sigma_floor_m * c.noise_scale >= 1e-9, || {
+            format!(
+                "capsule.sigma_floor_m × capsule.noise_scale = {}: must be at least 1e-9 m",
+                c.sigma_floor_m * c.noise_scale
+            )
+        })?;
         // No jitter is allowed (the floor keeps every sigma above zero); a tenth of a radian
         // (a pixel over fx = 10) is no camera.
         check((0.0..0.1).contains(&c.lateral_sigma_rad), || {
@@ -868,13 +876,13 @@ impl Config {
                 c.lapse_every
             )
         })?;
-        // Each kept frame holds max_points points of eight f64 fields.
+        // Each kept frame holds max_points points of ten f32 fields.
         check(
             c.backfill_frames.saturating_mul(c.max_points) <= MAX_KEPT_POINTS,
             || {
                 format!(
                     "capsule.backfill_frames = {} at max_points = {}: at most {MAX_KEPT_POINTS} points \
-                 kept (a minute at 30 Hz of 800, about 92 MB)",
+                 kept (a minute at 30 Hz of 800, about 58 MB)",
                     c.backfill_frames, c.max_points
                 )
             },
@@ -940,6 +948,11 @@ mod tests {
             ),
             ("lapse_every = 4", "lapse_every = 0", "capsule.lapse_every"),
             ("lapse_every = 4", "lapse_every = 31", "capsule.lapse_every"),
+            (
+                "sigma_floor_m = 0.0015",
+                "sigma_floor_m = 1e-12",
+                "capsule.sigma_floor_m",
+            ),
             (
                 "backfill_frames = 100",
                 "backfill_frames = 100000",

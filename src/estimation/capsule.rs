@@ -282,15 +282,16 @@ fn sigma_along(ray: (F, F, F), u: (F, F, F), [axial, grazing, lateral, floor]: [
 /// and Stegun 4.4.46): libm's took a tenth of the frame, read once per point per cost pass.
 #[inline]
 fn acos_unit(x: F) -> F {
+    // The published coefficients, rounded to f32 once.
     const A: [F; 8] = [
-        1.570_796_3,
-        -0.214_598_8,
-        0.088_978_99,
-        -0.050_174_303,
-        0.030_891_88,
-        -0.017_088_126,
-        0.006_670_09,
-        -0.001_262_491_1,
+        1.570_796_305_0 as F,
+        -0.214_598_801_6 as F,
+        0.088_978_987_4 as F,
+        -0.050_174_304_6 as F,
+        0.030_891_881_0 as F,
+        -0.017_088_125_6 as F,
+        0.006_670_090_1 as F,
+        -0.001_262_491_1 as F,
     ];
     let poly = A.iter().rev().fold(0.0, |acc, &a| acc * x + a);
     (1.0 - x).max(0.0).sqrt() * poly
@@ -552,7 +553,9 @@ impl Nearest {
         let (sigma, cost) = (&mut self.sigma[..m], &mut self.cost[..m]);
         for i in 0..m {
             let d = dist[i];
-            let out = d > 1e-12;
+            // Within a micrometre of the axis (f32's rounding a few metres out) a point has
+            // no direction from it: read as head-on.
+            let out = d > 1e-6;
             let (ux, uy, uz) = if out {
                 (ox[i] / d, oy[i] / d, oz[i] / d)
             } else {
@@ -716,8 +719,8 @@ fn chain_cost_body(cloud: &Cloud, verts: &[V], radii: &[f64], c: f64, near: &mut
             (r..r + RUN).map(|i| ratio(i).ln()).sum()
         };
     }
-    for i in whole..m {
-        huber_sum += f64::from(cost[i]);
+    for (i, &h) in cost.iter().enumerate().skip(whole) {
+        huber_sum += f64::from(h);
         ln_sum += ratio(i).ln();
     }
     huber_sum + ln_sum
@@ -1560,9 +1563,11 @@ mod tests {
 
     #[test]
     fn the_fast_acos_is_accurate_on_the_unit_interval() {
+        // Against acos of the same f32 input: the polynomial's 2e-8 and f32's rounding.
         for i in 0..=10_000 {
-            let x = i as f64 / 10_000.0;
-            assert!((acos_unit(x) - x.acos()).abs() < 1e-7, "x {x}");
+            let x = (i as f64 / 10_000.0) as F;
+            let err = (f64::from(acos_unit(x)) - f64::from(x).acos()).abs();
+            assert!(err < 3e-7, "x {x}: {err}");
         }
     }
 
@@ -1684,6 +1689,8 @@ mod tests {
         let dim = 3 * (n + 1) + n;
         let (h, g) = normal_equations(&link_sums(&near, c));
         let (mut want_h, mut want_g) = (DMatrix::<f64>::zeros(dim, dim), DVector::<f64>::zeros(dim));
+        // The gradient's terms cancel; f32 rounds each, so it is held to their summed size.
+        let mut g_terms = 0.0;
         for p in near.contacts() {
             let r = p.sdf / p.sigma;
             let w = f64::from(huber(r as F, c as F).1);
@@ -1695,10 +1702,11 @@ mod tests {
             jac[3 * (n + 1) + p.link] = -1.0 / p.sigma;
             want_h.ger(w, &jac, &jac, 1.0);
             want_g.axpy(w * r, &jac, 1.0);
+            g_terms += (w * r).abs() * jac.norm();
         }
         // Summed in f32, so to f32's rounding over the points.
         assert!((&h - &want_h).norm() <= 1e-5 * want_h.norm(), "{h} against {want_h}");
-        assert!((&g - &want_g).norm() <= 1e-5 * want_h.norm(), "{g} against {want_g}");
+        assert!((&g - &want_g).norm() <= 1e-5 * g_terms, "{g} against {want_g}");
         // The sums the step reads are the baseline build's bits, whichever build ran.
         let mut plain = vec![[0.0; LINK_SUMS]; n];
         link_sums_body(&near, c, &mut plain);
