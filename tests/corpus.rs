@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use morph::config::{Config, MotionKind};
-use morph::corpus::schema::{BlobRecord, RectRecord};
+use morph::corpus::schema::{BlobRecord, ObservabilityRecord, RectRecord, SceneRecord, SequenceRecord};
 use morph::corpus::{self, ChainsFile, GenerateOptions, decode_shard, encode_shard, read_shard, shard_paths};
 
 fn opts(out: &Path, sequences: u64) -> GenerateOptions {
@@ -176,11 +176,13 @@ fn a_shard_with_inconsistent_contents_is_rejected() {
         half: [0.5, 0.4],
     };
     assert_eq!(table.check(), Ok(()));
-    let bad_scene = |edit: &dyn Fn(&mut morph::corpus::schema::SceneRecord)| {
+    // Sequence `i` of the shard edited, and the error decoding it gives.
+    let rejected = |i: usize, edit: &dyn Fn(&mut SequenceRecord)| {
         let mut shard = read_shard(path).unwrap();
-        edit(&mut shard.sequences[1].scene);
+        edit(&mut shard.sequences[i]);
         decode_shard(&encode_shard(&shard)).unwrap_err()
     };
+    let bad_scene = |edit: &dyn Fn(&mut SceneRecord)| rejected(1, &|s| edit(&mut s.scene));
     let e = bad_scene(&|s| s.table = Some(RectRecord { e1: [0.0; 3], ..table }));
     assert!(
         e.contains("sequence 1: scene table: axis e1 [0.0, 0.0, 0.0] is not a unit vector"),
@@ -229,11 +231,7 @@ fn a_shard_with_inconsistent_contents_is_rejected() {
     assert!(e.contains("frame 4: a time, joint position, vertex"), "{e}");
     // Observability that the frames cannot back: seen in more frames than there are, or
     // observable though never seen, or a bend past a straight fold.
-    let bad_flags = |edit: &dyn Fn(&mut morph::corpus::schema::ObservabilityRecord)| {
-        let mut shard = read_shard(path).unwrap();
-        edit(&mut shard.sequences[0].observability[0]);
-        decode_shard(&encode_shard(&shard)).unwrap_err()
-    };
+    let bad_flags = |edit: &dyn Fn(&mut ObservabilityRecord)| rejected(0, &|s| edit(&mut s.observability[0]));
     let frames = read_shard(path).unwrap().sequences[0].frames.len();
     let e = bad_flags(&|o| o.visible_frames = frames as u32 + 1);
     assert!(
